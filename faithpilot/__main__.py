@@ -1,0 +1,3 @@
+from faithpilot.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,67 @@
+"""Camera model of the DVS240: pinhole intrinsics with two-term radial distortion, and its undistortion table.
+
+The table maps every raw (distorted) pixel to its undistorted pixel position under the same pinhole intrinsics, so
+the pipeline can look positions up instead of solving the distortion model per event.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    width_px: int = 240
+    height_px: int = 180
+    fx_px: float = 212.91
+    fy_px: float = 212.22
+    cx_px: float = 124.18
+    cy_px: float = 82.22
+    k1: float = -0.466
+    k2: float = 0.274
+
+    @classmethod
+    def from_settings(cls, settings) -> "CameraModel":
+        return cls(**settings.model_dump())
+
+    def distort_normalised(self, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted normalised coordinates (X/Z, Y/Z) -> distorted normalised coordinates."""
+        r2 = xn * xn + yn * yn
+        factor = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+        return xn * factor, yn * factor
+
+    def project(self, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted normalised coordinates -> raw (distorted) pixel coordinates, as the sensor sees them."""
+        xd, yd = self.distort_normalised(np.asarray(xn, float), np.asarray(yn, float))
+        return self.fx_px * xd + self.cx_px, self.fy_px * yd + self.cy_px
+
+    def undistort_normalised(self, x_px: np.ndarray, y_px: np.ndarray, iterations: int = 50) -> tuple[np.ndarray, np.ndarray]:
+        """Raw pixel coordinates -> undistorted normalised coordinates, by Newton iteration on the radius."""
+        xd = (np.asarray(x_px, float) - self.cx_px) / self.fx_px
+        yd = (np.asarray(y_px, float) - self.cy_px) / self.fy_px
+        rd = np.hypot(xd, yd)
+        r = rd.copy()
+        for _ in range(iterations):
+            r2 = r * r
+            f = r * (1.0 + self.k1 * r2 + self.k2 * r2 * r2) - rd
+            df = 1.0 + 3.0 * self.k1 * r2 + 5.0 * self.k2 * r2 * r2
+            r = r - f / df
+        scale = np.divide(r, rd, out=np.ones_like(rd), where=rd > 1e-12)
+        return xd * scale, yd * scale
+
+    @cached_property
+    def undistortion_table_px(self) -> tuple[np.ndarray, np.ndarray]:
+        """float32 tables [width, height] (indexed [x, y]) of each raw pixel's undistorted pixel position."""
+        xs, ys = np.meshgrid(np.arange(self.width_px), np.arange(self.height_px), indexing="ij")
+        xn, yn = self.undistort_normalised(xs, ys)
+        return (
+            (self.fx_px * xn + self.cx_px).astype(np.float32),
+            (self.fy_px * yn + self.cy_px).astype(np.float32),
+        )
+
+    def rays(self, x_px: np.ndarray, y_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted pixel positions -> normalised image-plane coordinates (X/Z, Y/Z)."""
+        return (np.asarray(x_px) - self.cx_px) / self.fx_px, (np.asarray(y_px) - self.cy_px) / self.fy_px

@@ -1,0 +1,43 @@
+"""The `faithpilot` command. Each subcommand lives in its own module exposing `add_arguments(parser)` and
+`run(args) -> int`; only the chosen one is imported, so a slow or broken subsystem never delays the others."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: command words -> (module, one-line help)
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("run",): ("faithpilot.app", "fly: the flight process (onboard, or on the bench against simulated devices)"),
+    ("sim",): ("faithpilot.sim.closed_loop", "closed-loop simulated flight at a pole (no hardware needed)"),
+    ("replay",): ("faithpilot.replay", "re-run the pipeline and state machine on a recording or an ODA trial"),
+    ("check-config",): ("faithpilot.config_cli", "validate a config file and exit"),
+    ("bench", "foe"): ("faithpilot.bench.foe", "FOE estimators on flow with a known FOE (the paper's Table I)"),
+    ("bench", "flow"): ("faithpilot.bench.flow", "plane-fit throughput and accuracy on moving edges"),
+    ("bench", "batch"): ("faithpilot.bench.batch", "one batch through every pipeline stage, timed per stage"),
+    ("bench", "decode"): ("faithpilot.bench.decode", "DVS240 USB decode throughput"),
+    ("bench", "latency"): ("faithpilot.bench.latency", "event-to-RC-frame latency of the flight process"),
+    ("bench", "rc"): ("faithpilot.bench.rc", "RC round trip through the simulated iNav over a pseudo-terminal"),
+    ("devices", "list"): ("faithpilot.drivers.discovery", "show connected devices"),
+    ("devices", "simulate"): ("faithpilot.sim.devices.cli", "start the simulated devices on pseudo-terminals"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: faithpilot COMMAND [options]", "", "commands:"]
+    lines += [f"  {' '.join(words):<18} {text}" for words, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for words, (module_name, text) in sorted(COMMANDS.items(), key=lambda kv: -len(kv[0])):
+        if tuple(argv[: len(words)]) == words:
+            module = importlib.import_module(module_name)
+            parser = argparse.ArgumentParser(prog="faithpilot " + " ".join(words), description=text)
+            module.add_arguments(parser)
+            args = parser.parse_args(argv[len(words):])
+            return int(module.run(args) or 0)
+    print(_usage(), file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+    return 0 if argv[:1] in (["-h"], ["--help"]) else 2

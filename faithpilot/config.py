@@ -1,0 +1,88 @@
+"""The whole configuration: config.toml loaded into pydantic models, with errors that name the key.
+
+Every tunable lives in a section model beside the code that uses it (pipeline/settings.py, drivers/settings.py, ...);
+this module only assembles them and turns validation errors into one readable message.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import Field, ValidationError
+
+from faithpilot.control.settings import ControlSettings
+from faithpilot.drivers.settings import DriverSettings
+from faithpilot.pipeline.settings import PipelineSettings
+from faithpilot.safety.settings import SafetySettings
+from faithpilot.settings_base import Section
+from faithpilot.sim.settings import SimSettings
+
+
+class CameraSettings(Section):
+    """DVS240 intrinsics, 0-based pixels; defaults fitted to ../shared/data/dvs240_undistortion.npz."""
+
+    width_px: int = Field(240, ge=16, le=4096)
+    height_px: int = Field(180, ge=16, le=4096)
+    fx_px: float = Field(212.91, gt=10.0, le=10_000.0)
+    fy_px: float = Field(212.22, gt=10.0, le=10_000.0)
+    cx_px: float = Field(124.18, ge=0.0, le=4096.0)
+    cy_px: float = Field(82.22, ge=0.0, le=4096.0)
+    k1: float = Field(-0.466, ge=-2.0, le=2.0)
+    k2: float = Field(0.274, ge=-2.0, le=2.0)
+
+
+class LoggingSettings(Section):
+    #: "json" for journald / files, "console" for a terminal.
+    format: str = Field("json", pattern="^(json|console)$")
+    level: str = Field("info", pattern="^(debug|info|warning|error)$")
+    #: Period of the status line (rates, queue depths, drops, latency), s.
+    status_period_s: float = Field(1.0, gt=0.0, le=60.0)
+
+
+class FaithpilotConfig(Section):
+    camera: CameraSettings = CameraSettings()
+    pipeline: PipelineSettings = PipelineSettings()
+    drivers: DriverSettings = DriverSettings()
+    control: ControlSettings = ControlSettings()
+    safety: SafetySettings = SafetySettings()
+    sim: SimSettings = SimSettings()
+    logging: LoggingSettings = LoggingSettings()
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used; the message names every bad key, its value and what is allowed."""
+
+
+def _describe(error: dict) -> str:
+    key = ".".join(str(part) for part in error["loc"]) or "(top level)"
+    if error["type"] == "extra_forbidden":
+        return f"{key}: unknown key (check its spelling and section)"
+    if error["type"] == "missing":
+        return f"{key}: required key is missing"
+    value = error.get("input")
+    return f"{key} = {value!r}: {error['msg']}"
+
+
+def parse_config(data: dict, source: str = "<dict>") -> FaithpilotConfig:
+    try:
+        return FaithpilotConfig.model_validate(data)
+    except ValidationError as exc:
+        lines = "\n".join("  " + _describe(e) for e in exc.errors())
+        raise ConfigError(f"{source}: {exc.error_count()} invalid setting(s):\n{lines}") from None
+
+
+def load_config(path: str | Path | None = None) -> FaithpilotConfig:
+    """Load and validate a config file; `None` gives the built-in defaults (equal to the shipped config.toml)."""
+    if path is None:
+        return FaithpilotConfig()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return parse_config(data, str(path))

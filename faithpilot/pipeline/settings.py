@@ -1,0 +1,113 @@
+"""Tunables of the vision pipeline ([pipeline.*] in config.toml). Reference values are the authors' (tudelft/faith)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from faithpilot.settings_base import Section
+
+
+class NoiseSettings(Section):
+    #: Per-pixel refractory period across both polarities, µs. Reference: 200 000 µs.
+    refractory_us: int = Field(10_000, ge=0, le=1_000_000)
+    #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
+    #: 0 disables the filter.
+    background_window_us: int = Field(5_000, ge=0, le=1_000_000)
+
+
+class FlowSettings(Section):
+    #: Neighbourhood radius of the local plane fit, px (2 -> 5x5). Reference: 2.
+    radius_px: int = Field(2, ge=1, le=5)
+    #: Minimum points in the fit, centre included. Reference: 8.
+    min_points: int = Field(8, ge=3, le=121)
+    #: Oldest neighbour timestamp used, µs. Reference: 1 500 000.
+    max_age_us: int = Field(1_500_000, ge=1_000, le=10_000_000)
+    #: Gap cut: truncate the sorted neighbours at a time jump larger than this factor times the first dt. Reference: 4.
+    gap_factor: float = Field(4.0, ge=1.0, le=100.0)
+    #: Normalised mean squared error accepted after the outlier refit. Reference: 0.0625 (= 0.25^2).
+    max_nmse: float = Field(0.0625, gt=0.0, le=10.0)
+    #: Outlier-rejection refits (the worst point dropped each time). Reference: 1.
+    outlier_refits: int = Field(1, ge=0, le=5)
+    #: Largest accepted normal-flow speed, px/s. Reference: 20 normalised units/s = ~4300 px/s.
+    max_speed_px_per_s: float = Field(4300.0, gt=0.0, le=1e6)
+    #: Smallest accepted normal-flow speed, px/s (slower fits are stale surfaces).
+    min_speed_px_per_s: float = Field(1.0, ge=0.0, le=1e4)
+
+
+class DerotationSettings(Section):
+    enabled: bool = True
+    #: Camera optical axes (x right, y down, z forward) as signed IMU axes: "+x", "-z", ...
+    #: The ODA recordings (rpg driver) need ["+x", "-y", "+z"] with libcaer's y-up IMU frame.
+    camera_from_imu: tuple[str, str, str] = ("+x", "-y", "+z")
+    #: Gyro rates are averaged over this window ending at the batch's last event, µs.
+    gyro_window_us: int = Field(10_000, ge=0, le=1_000_000)
+
+    @model_validator(mode="after")
+    def _check_axes(self):
+        axes = [a[1:] for a in self.camera_from_imu]
+        if sorted(axes) != ["x", "y", "z"] or any(a[0] not in "+-" for a in self.camera_from_imu):
+            raise ValueError(
+                f"camera_from_imu = {list(self.camera_from_imu)}: must name each of x, y, z once with a sign, e.g. ['+x', '-y', '+z']"
+            )
+        return self
+
+
+class FoeSettings(Section):
+    method: Literal["faith", "nesw", "intersections", "halfplanes"] = "faith"
+    #: RANSAC iterations of FAITH. Reference: 50 (C++ on the drone), 100 (MATLAB / paper).
+    iterations: int = Field(100, ge=1, le=10_000)
+    #: Consecutive-failure count that ends one FAITH iteration. Reference: 1.
+    max_failures: int = Field(1, ge=1, le=100)
+    #: Geometric tolerance of the half-plane tests, px. Reference: 2.2e-12.
+    tolerance: float = Field(2.2e-12, gt=0.0, le=1.0)
+    #: At most this many flow vectors per estimate (a random subset beyond it).
+    max_vectors: int = Field(2000, ge=10, le=1_000_000)
+    #: Seed of the estimator's RNG; none draws from the OS.
+    seed: int | None = 5489
+    #: Fall back to the vector-intersection estimate (flagged low confidence) when the FAITH area is unbounded.
+    fallback_when_unbounded: bool = True
+    #: Constant-velocity Kalman filter on the FOE across batches.
+    kalman_enabled: bool = False
+    kalman_process_noise_px_per_s2: float = Field(2000.0, gt=0.0)
+    kalman_measurement_noise_px: float = Field(10.0, gt=0.0)
+
+
+class TtcSettings(Section):
+    #: TTC above this is clipped, s. Reference: 3000 raw units ~ 14 s.
+    max_s: float = Field(10.0, gt=0.0, le=1000.0)
+    #: Vectors within this distance of the FOE give no TTC (division by ~0), px.
+    min_foe_distance_px: float = Field(3.0, ge=0.0, le=100.0)
+
+
+class ClusteringSettings(Section):
+    #: DBSCAN radius on (x/width, y/height, z-scored TTC). Paper: 0.2.
+    eps: float = Field(0.2, gt=0.0, le=10.0)
+    #: DBSCAN core-point count. Paper: 20 (reference code: 10 neighbours + itself).
+    min_samples: int = Field(20, ge=2, le=10_000)
+    #: Weight of the z-scored TTC axis against the normalised image axes.
+    ttc_weight: float = Field(1.0, ge=0.0, le=100.0)
+    #: Flow vectors faster than mean + this many std are dropped before clustering. Reference: 2.
+    magnitude_outlier_std: float = Field(2.0, gt=0.0, le=100.0)
+
+
+class DecisionSettings(Section):
+    #: The priority obstacle's box is widened by this fraction of its width on each side. Reference: 1.0 (x only).
+    box_margin: float = Field(0.5, ge=0.0, le=10.0)
+    #: Collision when the priority obstacle's mean TTC is under this, s. Reference: 7.0 cluster units ~ 3.3 s.
+    ttc_threshold_s: float = Field(2.5, gt=0.0, le=100.0)
+    #: Consecutive colliding batches needed. Reference: 2 (col_timer > 1).
+    consecutive_batches: int = Field(2, ge=1, le=100)
+
+
+class PipelineSettings(Section):
+    #: Time slice of events per batch, ms.
+    batch_ms: float = Field(20.0, ge=10.0, le=50.0)
+    noise: NoiseSettings = NoiseSettings()
+    flow: FlowSettings = FlowSettings()
+    derotation: DerotationSettings = DerotationSettings()
+    foe: FoeSettings = FoeSettings()
+    ttc: TtcSettings = TtcSettings()
+    clustering: ClusteringSettings = ClusteringSettings()
+    decision: DecisionSettings = DecisionSettings()

@@ -1,0 +1,40 @@
+"""Bounded single-producer / single-consumer queues with a stated overflow policy, and the drop counters.
+
+Sensor streams use `LatestQueue`: when full, the oldest item is dropped and counted (in flight, latency beats
+completeness). Command paths use a plain `asyncio.Queue(maxsize)` whose `put()` blocks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import Counter
+from typing import Generic, TypeVar
+
+T = TypeVar("T")
+
+#: Process-wide drop counters, keyed "queue_name" or "source.reason"; read by the status log line.
+DROPS: Counter[str] = Counter()
+
+
+class LatestQueue(asyncio.Queue, Generic[T]):
+    """asyncio.Queue whose `offer()` never blocks: on overflow it drops the oldest item and counts it."""
+
+    def __init__(self, maxsize: int, name: str):
+        if maxsize < 1:
+            raise ValueError(f"{name}: a LatestQueue needs maxsize >= 1, got {maxsize}")
+        super().__init__(maxsize)
+        self.name = name
+        self.dropped = 0
+
+    def offer(self, item: T) -> None:
+        if self.full():
+            self.get_nowait()
+            self.task_done()
+            self.dropped += 1
+            DROPS[self.name] += 1
+        self.put_nowait(item)
+
+
+def count_drop(source: str, reason: str, n: int = 1) -> None:
+    """Record `n` dropped items of `source` for `reason` (a malformed frame, a torn packet, ...)."""
+    DROPS[f"{source}.{reason}"] += n
