@@ -8,24 +8,46 @@ from faithpilot.settings_base import Section
 
 
 class EventSimSettings(Section):
-    #: Mean contrast threshold C of log-intensity crossings (ESIM / v2e), and its per-pixel std.
+    """The event-camera simulator (faithpilot.sim.event_sim), ESIM / v2e style."""
+
+    #: Mean contrast threshold C of log-intensity crossings (ESIM / v2e), and its per-pixel std (Gaussian mismatch,
+    #: drawn separately for ON and OFF).
     contrast_threshold: float = Field(0.2, gt=0.0, le=2.0)
     contrast_threshold_std: float = Field(0.02, ge=0.0, le=1.0)
     #: Pixel refractory period of the simulated sensor, µs.
     refractory_us: int = Field(100, ge=0, le=100_000)
-    #: Background-activity noise per pixel, Hz.
+    #: Background-activity noise per pixel (Poisson), Hz.
     noise_rate_hz: float = Field(0.1, ge=0.0, le=100.0)
+    #: Hot pixels: how many fire on their own, and their Poisson rate, Hz.
+    hot_pixel_count: int = Field(0, ge=0, le=10_000)
+    hot_pixel_rate_hz: float = Field(50.0, ge=0.0, le=10_000.0)
     #: Largest log-intensity change allowed between two renders before the step is refined.
     max_log_step: float = Field(0.1, gt=0.0, le=2.0)
     min_render_dt_us: int = Field(200, ge=10, le=100_000)
     max_render_dt_us: int = Field(5_000, ge=100, le=100_000)
+    #: Anti-aliasing: rays per pixel along each axis (2 -> 4 rays per pixel, intensities averaged).
+    supersample: int = Field(2, ge=1, le=8)
+
+    @model_validator(mode="after")
+    def _render_dt_order(self) -> "EventSimSettings":
+        if self.min_render_dt_us > self.max_render_dt_us:
+            raise ValueError(
+                f"min_render_dt_us ({self.min_render_dt_us}) must not exceed max_render_dt_us ({self.max_render_dt_us})"
+            )
+        return self
 
 
 class ImuSimSettings(Section):
+    """The camera IMU simulator (faithpilot.sim.imu_sim): samples in the libcaer IMU frame."""
+
     rate_hz: float = Field(1000.0, ge=50.0, le=8000.0)
+    #: White noise std per sample, and the std of the constant per-axis bias drawn once per run.
     gyro_noise_radps: float = Field(0.005, ge=0.0, le=1.0)
     gyro_bias_radps: float = Field(0.002, ge=0.0, le=1.0)
     accel_noise_mps2: float = Field(0.05, ge=0.0, le=10.0)
+    accel_bias_mps2: float = Field(0.05, ge=0.0, le=10.0)
+    #: Reported die temperature, °C.
+    temp_c: float = Field(35.0, ge=-40.0, le=125.0)
 
 
 class VehicleSettings(Section):
@@ -57,8 +79,60 @@ class VehicleSettings(Section):
         return self
 
 
+class ScenarioSettings(Section):
+    """The closed-loop flight at a pole (faithpilot.sim.scenario) and the ranges its campaigns draw from."""
+
+    #: Scene file (faithpilot/sim/scenes/<name>.toml) giving the arena; the scenario places the pole(s) itself.
+    scene: str = "arena_one_pole"
+    pole_diameter_m: float = Field(0.5, gt=0.01, le=5.0)
+    #: World position of the pole's axis, m (the start is placed relative to it, inside the arena).
+    pole_xy_m: tuple[float, float] = (2.0, 0.0)
+    #: Start distance from the pole along the course, m.
+    start_distance_m: float = Field(5.0, gt=0.5, le=50.0)
+    start_height_m: float = Field(1.0, gt=0.1, le=10.0)
+    #: Speed at the start and in cruise, m/s (the vehicle's drag is set so cruise pitch holds it).
+    cruise_speed_mps: float = Field(1.5, gt=0.1, le=10.0)
+    #: Width swept by the vehicle (props included), m: a course passing the pole closer than
+    #: pole radius + half this is a collision course.
+    vehicle_width_m: float = Field(0.5, gt=0.0, le=3.0)
+    #: The flight ends this far past the pole along the course, m.
+    end_past_pole_m: float = Field(1.0, ge=0.0, le=20.0)
+    #: Longest flight, s (a no-decision flight stops here).
+    max_duration_s: float = Field(12.0, gt=0.5, le=600.0)
+    #: Texture density of the pole and arena (1 = the scene's own; lower = the paper's low-texture pole).
+    texture_density: float = Field(1.0, gt=0.0, le=10.0)
+    #: Multiplier on the event simulator's background noise rate.
+    noise_scale: float = Field(1.0, ge=0.0, le=100.0)
+    # -- campaign randomisation (uniform ranges) ---------------------------------------------------------------
+    collision_fraction: float = Field(0.6, ge=0.0, le=1.0)
+    start_distance_range_m: tuple[float, float] = (4.0, 5.5)
+    heading_range_deg: tuple[float, float] = (-30.0, 30.0)
+    speed_range_mps: tuple[float, float] = (1.0, 2.0)
+    #: Near passes clear the vehicle's swept width by this much (gap between prop tip and pole surface), m.
+    near_pass_clearance_range_m: tuple[float, float] = (0.3, 1.5)
+    texture_density_range: tuple[float, float] = (0.6, 1.5)
+    low_texture_density_range: tuple[float, float] = (0.1, 0.3)
+    noise_scale_range: tuple[float, float] = (0.5, 3.0)
+    #: Relative spread of the event contrast threshold between trials (±).
+    contrast_spread: float = Field(0.2, ge=0.0, le=0.9)
+
+    @model_validator(mode="after")
+    def _check_ranges(self):
+        for name in (
+            "start_distance_range_m", "heading_range_deg", "speed_range_mps", "near_pass_clearance_range_m",
+            "texture_density_range", "low_texture_density_range", "noise_scale_range",
+        ):
+            low, high = getattr(self, name)
+            if low > high:
+                raise ValueError(f"{name} = [{low}, {high}]: the lower bound must not exceed the upper")
+        if min(self.speed_range_mps) <= 0.0 or min(self.start_distance_range_m) <= 0.0:
+            raise ValueError("speed_range_mps and start_distance_range_m must be positive")
+        return self
+
+
 class SimSettings(Section):
     seed: int = 1
     events: EventSimSettings = EventSimSettings()
     imu: ImuSimSettings = ImuSimSettings()
     vehicle: VehicleSettings = VehicleSettings()
+    scenario: ScenarioSettings = ScenarioSettings()
