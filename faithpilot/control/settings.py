@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from faithpilot.settings_base import Section
@@ -21,6 +23,14 @@ class AltitudeSettings(Section):
     max_rate_us_per_s: float = Field(1000.0, gt=0.0, le=100_000.0)
     #: On a range dropout the last throttle is held this long before the failsafe takes over, s.
     dropout_hold_s: float = Field(0.5, ge=0.0, le=10.0)
+    #: No valid range for this long is a dropout: the PID freezes and the last throttle is held, ms.
+    dropout_after_ms: int = Field(60, ge=1, le=1000)
+    #: The height setpoint slews toward its target at this rate (bumpless engage, gentle steps), m/s.
+    setpoint_rate_mps: float = Field(0.5, gt=0.0, le=10.0)
+    #: Low-pass cut-off of the measured climb rate used by the D term, Hz.
+    derivative_cutoff_hz: float = Field(10.0, gt=0.0, le=100.0)
+    #: Tilt compensation divides by cos(roll)·cos(pitch), never by less than this (≈ 60° of tilt).
+    tilt_compensation_min_cos: float = Field(0.5, gt=0.1, le=1.0)
 
     @model_validator(mode="after")
     def _check(self):
@@ -46,4 +56,10 @@ class ControlSettings(Section):
     recover_duration_s: float = Field(1.0, ge=0.0, le=10.0)
     #: Minimum time from the start of one avoidance to the start of the next, s. Reference: 3.0.
     min_avoid_interval_s: float = Field(3.0, ge=0.0, le=60.0)
+    #: Roll side when the pipeline reports a collision but cannot choose a side (one cluster): 0 = do not avoid.
+    undecided_roll_direction: Literal[-1, 0, 1] = 0
+    #: A pipeline decision older than this is ignored, ms.
+    decision_max_age_ms: int = Field(100, ge=1, le=1000)
+    #: Yaw hold: yaw stick per radian of heading error, µs/rad (ANGLE mode's yaw stick commands a yaw rate).
+    yaw_kp_us_per_rad: float = Field(200.0, ge=0.0, le=5000.0)
     altitude: AltitudeSettings = AltitudeSettings()
