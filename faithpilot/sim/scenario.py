@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 
+from faithpilot.sim.scene import load_scene
 from faithpilot.sim.settings import ScenarioSettings
 from faithpilot.sim.vehicle import GRAVITY_MPS2
 
@@ -83,11 +85,20 @@ def is_collision_course(lateral_offset_m: float, pole_radius_m: float, vehicle_w
     return abs(lateral_offset_m) < pole_radius_m + 0.5 * vehicle_width_m
 
 
+@lru_cache(maxsize=16)
+def scene_poles(scene_name: str) -> tuple[Pole, ...]:
+    """The poles of a scene (its cylinders), first one first: the scenario aims relative to it."""
+    cylinders = load_scene(scene_name).cylinders
+    if not cylinders:
+        raise ValueError(f"scene {scene_name!r} has no pole (cylinder) to fly at")
+    return tuple(Pole(c.x_m, c.y_m, 2.0 * c.radius_m) for c in cylinders)
+
+
 def _place(
-    settings: ScenarioSettings, *, heading_rad: float, distance_m: float, lateral_offset_m: float
+    settings: ScenarioSettings, pole: Pole, *, heading_rad: float, distance_m: float, lateral_offset_m: float
 ) -> tuple[float, float, float]:
     """Start position such that the pole lies `distance_m` ahead along the heading and `lateral_offset_m` left."""
-    px, py = settings.pole_xy_m
+    px, py = pole.x_m, pole.y_m
     hx, hy = math.cos(heading_rad), math.sin(heading_rad)
     # Left normal of the course is (-hy, hx): the start sits to the pole's right by the offset.
     return (
@@ -108,7 +119,7 @@ def default_scenario(settings: ScenarioSettings, seed: int = 1) -> Scenario:
 
 def offset_scenario(settings: ScenarioSettings, lateral_offset_m: float, seed: int = 1) -> Scenario:
     """The default flight with the pole moved sideways (a near pass when it clears the swept width)."""
-    pole_r = 0.5 * settings.pole_diameter_m
+    pole_r = scene_poles(settings.scene)[0].radius_m
     kind: Kind = "collision" if is_collision_course(lateral_offset_m, pole_r, settings.vehicle_width_m) else "near_pass"
     return _scenario(
         settings, kind=kind, heading_rad=0.0, distance_m=settings.start_distance_m, lateral_offset_m=lateral_offset_m,
@@ -122,7 +133,7 @@ def random_scenario(settings: ScenarioSettings, seed: int, index: int, low_textu
     """Trial `index` of the campaign seeded `seed`; the same (seed, index, low_texture) always gives the same flight."""
     rng = np.random.default_rng([seed, index, int(low_texture)])
     s = settings
-    pole_r = 0.5 * s.pole_diameter_m
+    pole_r = scene_poles(s.low_texture_scene if low_texture else s.scene)[0].radius_m
     half_swept = pole_r + 0.5 * s.vehicle_width_m
     kind: Kind = "collision" if rng.random() < s.collision_fraction else "near_pass"
     side = 1.0 if rng.random() < 0.5 else -1.0
@@ -153,12 +164,14 @@ def _scenario(
     speed_mps: float, texture_density: float, noise_scale: float, contrast_scale: float, seed: int,
     low_texture: bool, label: str,
 ) -> Scenario:
+    scene = s.low_texture_scene if low_texture else s.scene
+    poles = scene_poles(scene)
     return Scenario(
-        scene=s.scene,
-        start_xyz_m=_place(s, heading_rad=heading_rad, distance_m=distance_m, lateral_offset_m=lateral_offset_m),
+        scene=scene,
+        start_xyz_m=_place(s, poles[0], heading_rad=heading_rad, distance_m=distance_m, lateral_offset_m=lateral_offset_m),
         heading_rad=heading_rad,
         cruise_speed_mps=speed_mps,
-        poles=(Pole(*s.pole_xy_m, s.pole_diameter_m),),
+        poles=poles,
         texture_density=texture_density,
         noise_scale=noise_scale,
         contrast_scale=contrast_scale,

@@ -82,11 +82,11 @@ class VehicleSettings(Section):
 class ScenarioSettings(Section):
     """The closed-loop flight at a pole (faithpilot.sim.scenario) and the ranges its campaigns draw from."""
 
-    #: Scene file (faithpilot/sim/scenes/<name>.toml) giving the arena; the scenario places the pole(s) itself.
+    #: Scene (faithpilot/sim/scenes/<name>.toml, or a path) with the arena and its pole(s); the start is placed
+    #: relative to the scene's first pole.
     scene: str = "arena_one_pole"
-    pole_diameter_m: float = Field(0.5, gt=0.01, le=5.0)
-    #: World position of the pole's axis, m (the start is placed relative to it, inside the arena).
-    pole_xy_m: tuple[float, float] = (2.0, 0.0)
+    #: Scene of the low-texture trials (`--low-texture`): the paper's plain pole.
+    low_texture_scene: str = "arena_low_texture"
     #: Start distance from the pole along the course, m.
     start_distance_m: float = Field(5.0, gt=0.5, le=50.0)
     start_height_m: float = Field(1.0, gt=0.1, le=10.0)
@@ -99,7 +99,7 @@ class ScenarioSettings(Section):
     end_past_pole_m: float = Field(1.0, ge=0.0, le=20.0)
     #: Longest flight, s (a no-decision flight stops here).
     max_duration_s: float = Field(12.0, gt=0.5, le=600.0)
-    #: Texture density of the pole and arena (1 = the scene's own; lower = the paper's low-texture pole).
+    #: Factor on every texture density of the scene (1 = the scene's own; lower = plainer surfaces).
     texture_density: float = Field(1.0, gt=0.0, le=10.0)
     #: Multiplier on the event simulator's background noise rate.
     noise_scale: float = Field(1.0, ge=0.0, le=100.0)
@@ -111,7 +111,8 @@ class ScenarioSettings(Section):
     #: Near passes clear the vehicle's swept width by this much (gap between prop tip and pole surface), m.
     near_pass_clearance_range_m: tuple[float, float] = (0.3, 1.5)
     texture_density_range: tuple[float, float] = (0.6, 1.5)
-    low_texture_density_range: tuple[float, float] = (0.1, 0.3)
+    #: Density factor range on the low-texture scene.
+    low_texture_density_range: tuple[float, float] = (0.5, 2.0)
     noise_scale_range: tuple[float, float] = (0.5, 3.0)
     #: Relative spread of the event contrast threshold between trials (±).
     contrast_spread: float = Field(0.2, ge=0.0, le=0.9)

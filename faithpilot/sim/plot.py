@@ -1,0 +1,97 @@
+"""The PNG of one closed-loop flight: top view of path and pole, flight mode over time, FOE and TTC over time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: the simulator runs headless in CI
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+MODE_ORDER = ("MANUAL", "FAILSAFE", "CRUISE", "RECOVER", "AVOID")
+
+
+def mode_steps(transitions: Sequence[dict], t0_us: int, t1_us: int, initial: str) -> tuple[np.ndarray, list[str]]:
+    """Transitions -> (times in s, modes) as a step function from t0 to t1."""
+    times, modes = [t0_us], [initial]
+    for tr in transitions:
+        times.append(tr["t_us"])
+        modes.append(tr["target"])
+    times.append(t1_us)
+    modes.append(modes[-1])
+    return (np.asarray(times, dtype=np.float64) - t0_us) * 1e-6, modes
+
+
+def plot_flight(
+    path: str | Path,
+    *,
+    states: np.ndarray,
+    poles: Sequence,
+    batches: np.ndarray,
+    transitions: Sequence[dict],
+    initial_mode: str,
+    ttc_threshold_s: float,
+    image_width_px: int,
+    title: str,
+) -> Path:
+    """Write the flight figure. `states` VEHICLE_STATE_DTYPE, `batches` BATCH_LOG_DTYPE, `transitions` dicts with
+    t_us / target keys, poles with x_m, y_m, radius_m."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(11, 7))
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.0, 1.3))
+    top = fig.add_subplot(grid[:, 0])
+    ax_mode = fig.add_subplot(grid[0, 1])
+    ax_foe = fig.add_subplot(grid[1, 1], sharex=ax_mode)
+    ax_ttc = fig.add_subplot(grid[2, 1], sharex=ax_mode)
+    t0_us = int(states["t_us"][0])
+    t1_us = int(states["t_us"][-1])
+
+    top.plot(states["x_m"], states["y_m"], color="tab:blue", lw=1.5, label="path")
+    top.plot(states["x_m"][0], states["y_m"][0], "o", color="tab:blue", label="start")
+    for tr in transitions:
+        if tr["target"] == "AVOID":
+            i = min(int(np.searchsorted(states["t_us"], tr["t_us"])), states.size - 1)
+            top.plot(states["x_m"][i], states["y_m"][i], "v", color="tab:red", ms=9, label="avoid starts")
+    for pole in poles:
+        top.add_patch(plt.Circle((pole.x_m, pole.y_m), pole.radius_m, color="0.3"))
+    top.set_aspect("equal")
+    top.set_xlabel("world x (m)")
+    top.set_ylabel("world y (m)")
+    top.set_title("top view")
+    top.legend(loc="best", fontsize=8)
+    top.grid(alpha=0.3)
+
+    times_s, modes = mode_steps(transitions, t0_us, t1_us, initial_mode)
+    levels = [MODE_ORDER.index(m) if m in MODE_ORDER else -1 for m in modes]
+    ax_mode.step(times_s, levels, where="post", color="k")
+    ax_mode.set_yticks(range(len(MODE_ORDER)), MODE_ORDER)
+    ax_mode.set_title(title, fontsize=10)
+    ax_mode.grid(alpha=0.3)
+
+    bt_s = (batches["t_us"].astype(np.float64) - t0_us) * 1e-6
+    ax_foe.plot(bt_s, batches["foe_x_px"], ".", ms=3, label="FOE x")
+    ax_foe.plot(bt_s, batches["foe_y_px"], ".", ms=3, label="FOE y")
+    ax_foe.axhline(image_width_px / 2, color="0.6", lw=0.8, ls="--")
+    ax_foe.set_ylabel("FOE (undistorted px)")
+    ax_foe.legend(loc="best", fontsize=8)
+    ax_foe.grid(alpha=0.3)
+
+    ax_ttc.plot(bt_s, batches["ttc_s"], ".", ms=3, color="tab:purple", label="priority obstacle TTC")
+    hits = batches["collision"].astype(bool)
+    ax_ttc.plot(bt_s[hits], batches["ttc_s"][hits], "x", color="tab:red", label="collision decided")
+    ax_ttc.axhline(ttc_threshold_s, color="tab:red", lw=0.8, ls="--", label="threshold")
+    ax_ttc.set_ylabel("TTC (s)")
+    ax_ttc.set_xlabel("time (s)")
+    finite = batches["ttc_s"][np.isfinite(batches["ttc_s"])]
+    ax_ttc.set_ylim(0.0, max(2.0 * ttc_threshold_s, float(np.percentile(finite, 90)) if finite.size else 0.0))
+    ax_ttc.legend(loc="best", fontsize=8)
+    ax_ttc.grid(alpha=0.3)
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
