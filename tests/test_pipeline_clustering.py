@@ -1,0 +1,158 @@
+"""DBSCAN clustering and obstacle boxes on planted clusters in (x, y, TTC)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from faithpilot.pipeline.clustering import cluster
+from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles
+from faithpilot.pipeline.settings import ClusteringSettings
+from faithpilot.types import FLOW_DTYPE, make_flow
+
+W, H = 240, 180
+
+#: (x centre, y centre, TTC centre, count): a near pole, a far wall patch left, a far wall patch right.
+BLOBS = [(70, 90, 0.8, 400), (20, 40, 6.0, 300), (200, 120, 7.0, 300)]
+
+
+def planted(rng, blobs=BLOBS, noise=0):
+    xs, ys, ts, truth = [], [], [], []
+    for k, (cx, cy, ct, n) in enumerate(blobs):
+        xs.append(rng.normal(cx, 6, n))
+        ys.append(rng.normal(cy, 8, n))
+        ts.append(rng.normal(ct, 0.1, n))
+        truth.append(np.full(n, k))
+    if noise:
+        xs.append(rng.uniform(0, W, noise))
+        ys.append(rng.uniform(0, H, noise))
+        ts.append(rng.uniform(0.1, 10, noise))
+        truth.append(np.full(noise, -1))
+    x, y, t, truth = map(np.concatenate, (xs, ys, ts, truth))
+    flow = make_flow(x, y, np.full(x.size, 50.0), np.zeros(x.size))
+    return flow, t, truth
+
+
+def assert_recovers(labels, truth, purity=0.97):
+    found = set()
+    for k in np.unique(truth[truth >= 0]):
+        lab = labels[truth == k]
+        values, counts = np.unique(lab[lab >= 0], return_counts=True)
+        assert values.size, f"blob {k} not found"
+        best = values[np.argmax(counts)]
+        assert counts.max() >= purity * lab.size, f"blob {k}: only {counts.max()} of {lab.size} in cluster {best}"
+        # No other blob shares that cluster.
+        assert best not in found
+        found.add(best)
+
+
+@pytest.mark.parametrize("max_points", [100_000, 300])
+def test_dbscan_finds_planted_clusters(max_points):
+    rng = np.random.default_rng(3)
+    flow, ttc, truth = planted(rng, noise=60)
+    labels = cluster(flow, ttc, ClusteringSettings(max_points=max_points), W, H)
+    assert_recovers(labels, truth)
+    assert np.unique(labels[labels >= 0]).size == 3
+    # Sparse uniform noise stays (mostly) noise.
+    assert (labels[truth == -1] == -1).mean() > 0.7
+
+
+def test_ttc_axis_separates_overlapping_image_regions():
+    # Same image region, different TTC: only the TTC axis can split them (the reference's y-less 2-D space could
+    # not split a pole from the floor below it, this one also needs TTC for depth).
+    rng = np.random.default_rng(4)
+    flow, ttc, truth = planted(rng, blobs=[(120, 90, 1.0, 300), (120, 90, 6.0, 300)])
+    assert_recovers(cluster(flow, ttc, ClusteringSettings(), W, H), truth)
+    merged = cluster(flow, ttc, ClusteringSettings(ttc_weight=0.0), W, H)
+    assert np.unique(merged[merged >= 0]).size == 1
+
+
+def test_nan_ttc_and_magnitude_outliers_are_noise():
+    rng = np.random.default_rng(5)
+    flow, ttc, truth = planted(rng)
+    ttc[:10] = np.nan
+    flow["u"][10:20] = 5000.0  # far above mean + 2 std
+    labels = cluster(flow, ttc, ClusteringSettings(), W, H)
+    assert (labels[:20] == -1).all()
+    assert_recovers(labels[20:], truth[20:])
+
+
+def test_constant_ttc_gives_no_nan_and_still_clusters_by_position():
+    rng = np.random.default_rng(6)
+    flow, ttc, truth = planted(rng, blobs=[(40, 90, 2.0, 200), (200, 90, 2.0, 200)])
+    ttc[:] = 2.0
+    assert_recovers(cluster(flow, ttc, ClusteringSettings(), W, H), truth)
+
+
+def test_too_few_points_is_all_noise():
+    flow = make_flow(np.arange(5.0), np.arange(5.0), np.ones(5), np.ones(5))
+    assert (cluster(flow, np.ones(5), ClusteringSettings(), W, H) == -1).all()
+
+
+def test_bad_input_is_a_clear_error():
+    flow = make_flow([1.0], [1.0], [1.0], [1.0])
+    with pytest.raises(ValueError, match="shape"):
+        cluster(flow, np.ones(2), ClusteringSettings(), W, H)
+    with pytest.raises(ValueError, match="image size"):
+        cluster(flow, np.ones(1), ClusteringSettings(), 0, H)
+
+
+def test_obstacles_boxes_and_mean_ttc_exact():
+    flow = make_flow(
+        x=[10, 20, 15, 100, 110, 105, 50],
+        y=[30, 40, 35, 10, 60, 20, 50],
+        u=[1] * 7,
+        v=[0] * 7,
+    )
+    ttc = np.array([3.0, 4.0, 5.0, 1.0, 2.0, np.nan, 0.1])
+    labels = np.array([4, 4, 4, 7, 7, 7, -1])
+    obs = detect_obstacles(flow, ttc, labels)
+    assert obs.dtype == OBSTACLE_DTYPE
+    # Priority first: label 7 has mean TTC 1.5 s (its NaN member shapes the box but not the mean).
+    assert obs["label"].tolist() == [7, 4]
+    assert obs[0].tolist() == (7, 100.0, 110.0, 10.0, 60.0, 1.5, 3)
+    assert obs[1].tolist() == (4, 10.0, 20.0, 30.0, 40.0, 4.0, 3)
+
+
+def test_obstacles_on_planted_clusters_match_their_members():
+    rng = np.random.default_rng(7)
+    flow, ttc, truth = planted(rng)
+    obs = detect_obstacles(flow, ttc, truth)
+    assert obs["label"].tolist() == [0, 1, 2]  # by mean TTC 0.8, 6, 7
+    for ob in obs:
+        m = truth == ob["label"]
+        assert ob["x_min_px"] == flow["x"][m].astype(float).min() and ob["y_max_px"] == flow["y"][m].astype(float).max()
+        assert ob["mean_ttc_s"] == pytest.approx(ttc[m].mean(), rel=1e-12)
+        assert ob["size"] == m.sum()
+
+
+def test_all_nan_cluster_sorts_last_and_no_labels_is_empty():
+    flow = make_flow([1, 2, 3], [1, 2, 3], [1, 1, 1], [0, 0, 0])
+    obs = detect_obstacles(flow, np.array([np.nan, 9.0, np.nan]), np.array([0, 1, 0]))
+    assert obs["label"].tolist() == [1, 0] and np.isnan(obs[1]["mean_ttc_s"])
+    assert detect_obstacles(flow, np.ones(3), np.full(3, -1)).size == 0
+
+
+_f = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@hsettings(max_examples=100, deadline=None)
+@given(
+    rows=st.lists(st.tuples(_f, _f, _f, _f, st.floats(allow_nan=True, allow_infinity=False)), max_size=60),
+    same=st.booleans(),
+    min_samples=st.integers(2, 5),
+)
+def test_property_cluster_and_obstacles_never_raise(rows, same, min_samples):
+    if same and rows:
+        rows = rows[:1] * len(rows)
+    flow = np.zeros(len(rows), dtype=FLOW_DTYPE)
+    cols = list(zip(*rows)) if rows else [[]] * 5
+    for name, col in zip("xyuv", cols):
+        flow[name] = col
+    # TTC as the TTC stage produces it: NaN or in (0, max_s].
+    ttc = np.clip(np.abs(np.asarray(cols[4], dtype=float)), 1e-3, 10.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        labels = cluster(flow, ttc, ClusteringSettings(min_samples=min_samples, max_points=50), W, H)
+        obs = detect_obstacles(flow, ttc, labels)
+    assert labels.shape == flow.shape and (labels >= -1).all()
+    assert obs["size"].sum() == (labels >= 0).sum()
+    assert (np.diff(obs["mean_ttc_s"][np.isfinite(obs["mean_ttc_s"])]) >= 0).all()
