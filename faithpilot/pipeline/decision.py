@@ -1,0 +1,109 @@
+"""The avoidance decision: is the vehicle heading into the most urgent obstacle, and which way to roll.
+
+Collision: the FOE lies inside the priority obstacle's box widened by box_margin·width (x) and box_margin·height (y)
+on each side, and its mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch that
+fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5; "consecutive"
+here means consecutive). Roll: towards the obstacle with the highest mean TTC, by the sign of the difference of the
+box centres' x (+1 = larger image x = right), latched while the collision lasts so the command does not flip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from faithpilot.pipeline.settings import DecisionSettings
+
+if TYPE_CHECKING:
+    from faithpilot.pipeline.foe import FoeResult
+
+
+@dataclass
+class DecisionState:
+    #: Batches in a row that passed the collision test.
+    consecutive: int = 0
+    #: Roll chosen when the current collision was declared (0 while none or no side could be chosen).
+    latched_roll: int = 0
+
+
+@dataclass(frozen=True)
+class Decision:
+    collision: bool
+    roll_direction: int
+    reason: str
+    #: The priority obstacle (an OBSTACLE_DTYPE record), when there is one.
+    priority: np.void | None = None
+
+
+def _box_text(ob: np.void) -> str:
+    return f"x {ob['x_min_px']:.0f}..{ob['x_max_px']:.0f} px, y {ob['y_min_px']:.0f}..{ob['y_max_px']:.0f} px"
+
+
+def _centre_x_px(ob: np.void) -> float:
+    return 0.5 * (float(ob["x_min_px"]) + float(ob["x_max_px"]))
+
+
+def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float) -> bool:
+    """Whether the FOE lies in the obstacle's box widened by box_margin times its width / height on each side."""
+    dx = box_margin * (float(ob["x_max_px"]) - float(ob["x_min_px"]))
+    dy = box_margin * (float(ob["y_max_px"]) - float(ob["y_min_px"]))
+    return (
+        float(ob["x_min_px"]) - dx <= foe_x_px <= float(ob["x_max_px"]) + dx
+        and float(ob["y_min_px"]) - dy <= foe_y_px <= float(ob["y_max_px"]) + dy
+    )
+
+
+def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
+    """Roll towards the obstacle with the highest mean TTC, relative to the priority one (obstacles[0])."""
+    others = obstacles[1:][np.isfinite(obstacles["mean_ttc_s"][1:])]
+    if others.size == 0:
+        # With a single cluster there is no measured free side. Rolling away from the box centre relative to the
+        # image centre would guess that the unseen side is free; we do not guess, the caller must stop or climb.
+        return 0, "one cluster: cannot choose a side"
+    safest = others[int(np.argmax(others["mean_ttc_s"]))]
+    offset_px = _centre_x_px(safest) - _centre_x_px(obstacles[0])
+    if offset_px == 0.0:
+        return 0, "the farthest cluster is centred on the priority obstacle: cannot choose a side"
+    roll = 1 if offset_px > 0.0 else -1
+    side = "right" if roll > 0 else "left"
+    return roll, f"roll {side} towards cluster {int(safest['label'])} (mean TTC {safest['mean_ttc_s']:.2f} s)"
+
+
+def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
+    """One batch's decision; updates `state` (the consecutive-hit count and the latched roll)."""
+
+    def clear(reason: str, priority: np.void | None = None) -> Decision:
+        state.consecutive = 0
+        state.latched_roll = 0
+        return Decision(False, 0, reason, priority)
+
+    if foe is None or foe.n_vectors == 0:
+        return clear("no flow: no FOE this batch")
+    if not (math.isfinite(foe.x_px) and math.isfinite(foe.y_px)):
+        return clear(f"no FOE estimate ({foe.method})")
+    if obstacles is None or obstacles.size == 0:
+        return clear("no clusters")
+    priority = obstacles[0]
+    ttc_s = float(priority["mean_ttc_s"])
+    if not math.isfinite(ttc_s):
+        return clear("no cluster has a finite TTC", priority)
+    foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
+    box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
+    if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin):
+        return clear(f"{foe_text} outside the widened box of {box_text}", priority)
+    if ttc_s >= settings.ttc_threshold_s:
+        return clear(f"{foe_text} inside {box_text}, but TTC >= {settings.ttc_threshold_s:.2f} s", priority)
+
+    state.consecutive += 1
+    hits = f"{state.consecutive} consecutive hit(s), {settings.consecutive_batches} needed"
+    if state.consecutive < settings.consecutive_batches:
+        return Decision(False, 0, f"{hits}: {foe_text} inside {box_text}", priority)
+    if state.latched_roll != 0:
+        side = "right" if state.latched_roll > 0 else "left"
+        return Decision(True, state.latched_roll, f"collision ({hits}), roll {side} latched: {foe_text} inside {box_text}", priority)
+    roll, why = choose_roll(obstacles)
+    state.latched_roll = roll
+    return Decision(True, roll, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)

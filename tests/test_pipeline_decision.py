@@ -1,0 +1,114 @@
+"""Every branch of the avoidance decision, table-driven, plus property tests on odd input."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from faithpilot.pipeline.decision import Decision, DecisionState, decide
+from faithpilot.pipeline.foe import FoeResult
+from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE
+from faithpilot.pipeline.settings import DecisionSettings
+
+SETTINGS = DecisionSettings(box_margin=0.5, ttc_threshold_s=2.5, consecutive_batches=2)
+
+
+def foe(x=120.0, y=90.0, n=500, low=False):
+    return FoeResult(x, y, score=0.9, bounded=True, side=None, method="faith", low_confidence=low, n_vectors=n)
+
+
+def ob(label, x0, x1, y0, y1, ttc, size=50):
+    return (label, x0, x1, y0, y1, ttc, size)
+
+
+def obstacles(*rows):
+    """Rows in priority order (as detect_obstacles returns them)."""
+    return np.array(list(rows), dtype=OBSTACLE_DTYPE)
+
+
+POLE = ob(0, 100, 130, 20, 170, 1.0)  # box 100..130 px, widened by 15 px: 85..145; y 20..170 widened to -55..245
+WALL_RIGHT = ob(1, 140, 239, 0, 179, 6.0)  # centre 189.5 > pole centre 115: roll right
+WALL_LEFT = ob(2, 0, 90, 0, 179, 7.0)  # centre 45 < 115: roll left
+NEAR_WALL_LEFT = ob(3, 0, 90, 0, 179, 4.0)
+
+
+@pytest.mark.parametrize(
+    "name, foe_result, obs, start, expect_collision, expect_roll, expect_count, reason_part",
+    [
+        ("no flow", None, obstacles(POLE), 1, False, 0, 0, "no flow"),
+        ("no vectors", foe(n=0), obstacles(POLE), 1, False, 0, 0, "no flow"),
+        ("NaN FOE", foe(x=np.nan), obstacles(POLE), 1, False, 0, 0, "no FOE"),
+        ("no clusters", foe(), obstacles(), 1, False, 0, 0, "no clusters"),
+        ("all TTC NaN", foe(), obstacles(ob(0, 100, 130, 20, 170, np.nan)), 1, False, 0, 0, "finite TTC"),
+        ("FOE left of widened box", foe(x=84.0), obstacles(POLE, WALL_RIGHT), 1, False, 0, 0, "outside"),
+        ("FOE right of widened box", foe(x=146.0), obstacles(POLE, WALL_RIGHT), 1, False, 0, 0, "outside"),
+        ("FOE below widened box", foe(y=246.0), obstacles(POLE, WALL_RIGHT), 1, False, 0, 0, "outside"),
+        ("FOE in margin, first hit", foe(x=85.0), obstacles(POLE, WALL_RIGHT), 0, False, 0, 1, "1 consecutive hit"),
+        ("inside but TTC high", foe(), obstacles(ob(0, 100, 130, 20, 170, 3.0), WALL_RIGHT), 1, False, 0, 0, "TTC >="),
+        ("first hit", foe(), obstacles(POLE, WALL_RIGHT), 0, False, 0, 1, "1 consecutive hit(s), 2 needed"),
+        ("second hit, roll right", foe(), obstacles(POLE, WALL_RIGHT), 1, True, +1, 2, "roll right towards cluster 1"),
+        ("second hit, roll left", foe(), obstacles(POLE, WALL_LEFT), 1, True, -1, 2, "roll left towards cluster 2"),
+        ("farthest wins, not nearest", foe(), obstacles(POLE, NEAR_WALL_LEFT, WALL_RIGHT), 1, True, +1, 2, "cluster 1"),
+        ("one cluster", foe(), obstacles(POLE), 1, True, 0, 2, "one cluster: cannot choose a side"),
+        ("same centre", foe(), obstacles(POLE, ob(5, 90, 140, 0, 10, 8.0)), 1, True, 0, 2, "cannot choose a side"),
+        ("low-confidence FOE still counts", foe(low=True), obstacles(POLE, WALL_RIGHT), 1, True, 1, 2, "low confidence"),
+        ("counter reset by a miss", foe(x=10.0), obstacles(POLE, WALL_RIGHT), 5, False, 0, 0, "outside"),
+    ],
+)
+def test_decision_branches(name, foe_result, obs, start, expect_collision, expect_roll, expect_count, reason_part):
+    state = DecisionState(consecutive=start)
+    d = decide(foe_result, obs, state, SETTINGS)
+    assert isinstance(d, Decision)
+    assert (d.collision, d.roll_direction, state.consecutive) == (expect_collision, expect_roll, expect_count), d.reason
+    assert reason_part in d.reason
+    if obs.size and foe_result is not None and foe_result.n_vectors and np.isfinite(foe_result.x_px):
+        assert d.priority is not None and d.priority["label"] == obs[0]["label"]
+
+
+def test_sequence_first_hit_then_collision_then_latched_then_reset():
+    state = DecisionState()
+    seq = [
+        (obstacles(POLE, WALL_RIGHT), False, 0),
+        (obstacles(POLE, WALL_RIGHT), True, +1),
+        # The far cluster moves to the left: the roll stays latched right while the collision lasts.
+        (obstacles(POLE, WALL_LEFT), True, +1),
+        (obstacles(ob(0, 100, 130, 20, 170, 9.0), WALL_LEFT), False, 0),  # TTC high: reset
+        (obstacles(POLE, WALL_LEFT), False, 0),  # counting starts again
+        (obstacles(POLE, WALL_LEFT), True, -1),
+    ]
+    for i, (obs, collision, roll) in enumerate(seq):
+        d = decide(foe(), obs, state, SETTINGS)
+        assert (d.collision, d.roll_direction) == (collision, roll), f"step {i}: {d.reason}"
+    assert "latched" in decide(foe(), obstacles(POLE, WALL_RIGHT), state, SETTINGS).reason
+
+
+def test_one_batch_suffices_when_configured():
+    d = decide(foe(), obstacles(POLE, WALL_LEFT), DecisionState(), SETTINGS.model_copy(update={"consecutive_batches": 1}))
+    assert d.collision and d.roll_direction == -1
+
+
+def test_zero_margin_is_the_raw_box_inclusive():
+    # A zero margin is the raw box: a FOE 1 px right of it misses.
+    tight = SETTINGS.model_copy(update={"box_margin": 0.0})
+    assert "outside" in decide(foe(x=131.0), obstacles(POLE), DecisionState(), tight).reason
+    assert "hit" in decide(foe(x=130.0), obstacles(POLE), DecisionState(), tight).reason
+
+
+_num = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@hsettings(max_examples=200, deadline=None)
+@given(
+    rows=st.lists(st.tuples(st.integers(0, 5), _num, _num, _num, _num, _num, st.integers(0, 100)), max_size=5),
+    fx=_num,
+    fy=_num,
+    n=st.integers(0, 3),
+    start=st.integers(0, 10),
+)
+def test_property_decide_never_raises(rows, fx, fy, n, start):
+    obs = np.array(rows, dtype=OBSTACLE_DTYPE)
+    obs = obs[np.argsort(obs["mean_ttc_s"], kind="stable")]
+    state = DecisionState(consecutive=start)
+    d = decide(foe(fx, fy, n=n), obs, state, SETTINGS)
+    assert d.roll_direction in (-1, 0, 1) and d.reason
+    assert d.collision == (state.consecutive >= SETTINGS.consecutive_batches)
+    assert not d.collision or d.roll_direction == 0 or obs.size >= 2
