@@ -12,9 +12,9 @@ from faithpilot.settings_base import Section
 class AltitudeSettings(Section):
     target_m: float = Field(1.0, ge=0.2, le=10.0)
     hover_throttle_us: int = Field(1450, ge=1000, le=2000)
-    kp_us_per_m: float = Field(150.0, ge=0.0, le=2000.0)
+    kp_us_per_m: float = Field(200.0, ge=0.0, le=2000.0)
     ki_us_per_m_s: float = Field(40.0, ge=0.0, le=2000.0)
-    kd_us_per_m_per_s: float = Field(80.0, ge=0.0, le=2000.0)
+    kd_us_per_m_per_s: float = Field(140.0, ge=0.0, le=2000.0)
     #: Integrator contribution is limited to ± this, µs (anti-windup).
     integrator_limit_us: float = Field(150.0, ge=0.0, le=1000.0)
     throttle_min_us: int = Field(1150, ge=1000, le=2000)
