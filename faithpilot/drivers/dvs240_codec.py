@@ -414,6 +414,7 @@ class Dvs240Decoder:
         # an odd byte is the first half of a word torn at a transfer boundary
         self._carry = bytes(data[usable:])
         words = np.frombuffer(data, dtype="<u2", count=usable // 2)
+        words.flags.writeable = False  # one kernel signature whether the bytes came from bytes or a buffer
         events = np.empty(words.shape[0], dtype=EVENT_DTYPE)
         imu = np.zeros(words.shape[0] // 4 + 1, dtype=IMU_DTYPE)  # a valid sample takes >= 5 words
         before = self._counters[:_DROP_COUNTERS].copy()
