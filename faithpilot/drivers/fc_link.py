@@ -1,16 +1,35 @@
-"""The interface both iNav backends (MSP and MAVLink) implement, and the telemetry they report."""
+"""The interface both iNav backends (MSP and MAVLink) implement, the telemetry they report, and the serial plumbing
+they share (port, read loop, RC keep-alive, link freshness)."""
 
 from __future__ import annotations
 
+import asyncio
+import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Callable, Protocol
+
+import structlog
 
 from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.errors import DeviceMissing
+from faithpilot.drivers.serial_transport import SerialTransport
+from faithpilot.drivers.settings import FlightControllerSettings
+
+log = structlog.get_logger()
+
+
+def monotonic_us() -> int:
+    return time.monotonic_ns() // 1000
 
 
 @dataclass(frozen=True)
 class Telemetry:
-    """What iNav last told us. `t_us` is the host's monotonic receive time (time.monotonic_ns() // 1000)."""
+    """What iNav last told us. `t_us` is the host's monotonic receive time (time.monotonic_ns() // 1000).
+
+    Angles follow MAVLink's ATTITUDE convention whatever the backend: roll positive right wing down, pitch positive
+    nose up, yaw positive clockwise seen from above (MSP's pitch sign is flipped to match). Rates are iNav's
+    filtered gyro in its body axes, unremapped, as both MAVLink ATTITUDE and MSP_RAW_IMU report them.
+    """
 
     t_us: int
     armed: bool
@@ -47,3 +66,76 @@ class FlightControllerLink(Protocol):
     @property
     def link_ok(self) -> bool:
         """Telemetry arrived within the configured link timeout."""
+
+
+class SerialFcLinkBase:
+    """What both backends share: the port, a read loop feeding a codec, RC resent at a fixed rate, reply freshness.
+
+    A subclass supplies `_on_bytes(data)` (decode, update telemetry, call `_mark_alive()` on every valid message)
+    and `_rc_bytes()` (the frame to (re)send now, or None to send nothing).
+    """
+
+    def __init__(self, settings: FlightControllerSettings, name: str):
+        self.settings = settings
+        self.name = name
+        self._transport: SerialTransport | None = None
+        self._last_rx_us: int | None = None
+        self._last_rc_sent_s = -1.0e9
+        self.rc_frames_sent = 0
+
+    @property
+    def link_ok(self) -> bool:
+        last = self._last_rx_us
+        return last is not None and monotonic_us() - last < self.settings.link_timeout_ms * 1000
+
+    def _mark_alive(self) -> int:
+        self._last_rx_us = monotonic_us()
+        return self._last_rx_us
+
+    def _write(self, data: bytes) -> bool:
+        """False when the port is not open yet (or the OS did not take the bytes: counted by the transport)."""
+        return self._transport is not None and self._transport.write(data)
+
+    def _send_rc_now(self) -> None:
+        data = self._rc_bytes()
+        if data is not None and self._write(data):
+            self._last_rc_sent_s = time.monotonic()
+            self.rc_frames_sent += 1
+
+    async def _serve(self, *loops: Callable[[], object]) -> None:
+        """Open the port and run the read loop, the RC keep-alive and the subclass's `loops` until cancelled."""
+        self._transport = await SerialTransport.open(self.settings.port, self.settings.baud, self.name)
+        log.info("fc_link_open", link=self.name, port=self.settings.port, baud=self.settings.baud)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._read_loop(self._transport))
+                tg.create_task(self._rc_keepalive())
+                for loop in loops:
+                    tg.create_task(loop())
+        finally:
+            self._transport.close()
+            self._transport = None
+            log.info("fc_link_closed", link=self.name)
+
+    async def _read_loop(self, transport: SerialTransport) -> None:
+        while data := await transport.read():
+            self._on_bytes(data)
+        raise DeviceMissing(f"{self.name}: serial port {self.settings.port!r} closed")
+
+    async def _rc_keepalive(self) -> None:
+        """Resend the current RC frame whenever none went out for one period, so iNav never sees a gap."""
+        period_s = 1.0 / self.settings.rc_rate_hz
+        while True:
+            now = time.monotonic()
+            due = self._last_rc_sent_s + period_s
+            if now >= due - 0.0005:
+                self._send_rc_now()
+                # Sent: one period from now. Nothing to send (released): look again in one period.
+                due = max(self._last_rc_sent_s, now) + period_s
+            await asyncio.sleep(max(0.0005, due - time.monotonic()))
+
+    def _on_bytes(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def _rc_bytes(self) -> bytes | None:
+        raise NotImplementedError

@@ -1,0 +1,457 @@
+"""A simulated iNav flight controller on a pseudo-terminal, speaking MSP or MAVLink like the real one.
+
+What it models (hardware_protocols.md D1-D4):
+* MSP: the pilot's receiver is iNav's receiver (`set_pilot`); MSP_SET_RAW_RC is applied only while the MSP RC
+  OVERRIDE box is active (pilot's `box_channel` inside `box_range_us`), only to the channels in
+  `msp_override_channels` (minus the box's own channel) and not while the override link is in failsafe. Override
+  signal lost 200 ms after the last valid frame, values held ~0.9 s in all, re-engagement after 0.7 s of frames.
+* MAVLink: the twin's only receiver is RC_CHANNELS_OVERRIDE (0 / 65535 "no change"; 65534 too on ch 9-18). Signal
+  lost 100 ms after the last frame, failsafe at 200 ms + failsafe_delay×100 ms, recovery after 200 ms +
+  failsafe_recovery_delay×100 ms of frames. Telemetry streams at the rates requested by REQUEST_DATA_STREAM or
+  SET_MESSAGE_INTERVAL; HEARTBEAT at 1 Hz with SAFETY_ARMED and CRITICAL in failsafe.
+* Every RX cycle (each accepted RC frame, and `rx_rate_hz` ticks between) calls `on_rc(frame, t_s)` with the
+  channels iNav would fly; every command received is recorded with its monotonic time in `commands`.
+Simplifications: a flight channel outside 885..2115 is held and its frame does not refresh the link timer (iNav
+tolerates 300 ms of invalid pulses first); MSP commands are answered at once (iNav serves one per 10 ms task pass).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import pty
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+from typing import Callable, Literal
+
+import structlog
+from pymavlink.dialects.v20 import common as mavlink
+
+from faithpilot.drivers import msp_codec as msp
+from faithpilot.drivers.channels import RcFrame, from_internal, from_wire, to_internal
+from faithpilot.drivers.errors import LocalProtocolError, RemoteProtocolError
+from faithpilot.drivers.mavlink_codec import MAV_MODE_FLAG_SAFETY_ARMED, MavlinkCodec, rc_override_values
+from faithpilot.drivers.settings import ChannelSettings
+from faithpilot.queues import count_drop
+
+log = structlog.get_logger()
+
+RX_MIN_US, RX_MAX_US = 885, 2115
+#: MAVLink RX: the array's content before the first frame.
+MAVLINK_INITIAL_US = 992
+
+
+class RxState(Enum):
+    OK = "ok"
+    #: No frame for the signal timeout: iNav holds the last values.
+    HOLDING = "holding"
+    FAILSAFE = "failsafe"
+
+
+class RxTimer:
+    """iNav's timing for one RC source, as a pure function of the times it is told about.
+
+    Starts in failsafe (nothing received yet). Leaving failsafe needs `recovery_s` of frames with no gap longer
+    than `lost_after_s`; entering it happens `failsafe_after_s` after the last frame.
+    """
+
+    def __init__(self, lost_after_s: float, failsafe_after_s: float, recovery_s: float):
+        self.lost_after_s = lost_after_s
+        self.failsafe_after_s = failsafe_after_s
+        self.recovery_s = recovery_s
+        self._last_s: float | None = None
+        self._valid_since_s = 0.0
+        self._failsafe = True
+
+    def frame(self, t_s: float) -> None:
+        self.state(t_s)  # settle a failsafe that happened during the gap before this frame
+        if self._last_s is None or t_s - self._last_s >= self.lost_after_s:
+            self._valid_since_s = t_s
+        self._last_s = t_s
+
+    def state(self, t_s: float) -> RxState:
+        if self._last_s is None:
+            return RxState.FAILSAFE
+        silent_s = t_s - self._last_s
+        if self._failsafe:
+            if silent_s < self.lost_after_s and t_s - self._valid_since_s >= self.recovery_s:
+                self._failsafe = False
+            else:
+                return RxState.FAILSAFE
+        if silent_s < self.lost_after_s:
+            return RxState.OK
+        if silent_s < self.failsafe_after_s:
+            return RxState.HOLDING
+        self._failsafe = True
+        return RxState.FAILSAFE
+
+
+def main_rx_timer(lost_after_s: float, failsafe_delay: int, recovery_delay: int) -> RxTimer:
+    """iNav's receiver failsafe: 200 ms + failsafe_delay × 100 ms after the last frame (D3)."""
+    return RxTimer(lost_after_s, 0.2 + 0.1 * failsafe_delay, 0.2 + 0.1 * recovery_delay)
+
+
+def msp_override_timer(failsafe_delay: int, recovery_delay: int) -> RxTimer:
+    """msp_override.c: signal lost at 200 ms, failsafe a further 200 ms + failsafe_delay × 100 ms later (D2)."""
+    return RxTimer(0.2, 0.2 + 0.2 + 0.1 * failsafe_delay, 0.2 + 0.1 * recovery_delay)
+
+
+@dataclass(frozen=True)
+class ReceivedCommand:
+    t_s: float
+    #: MSP command number or MAVLink message name.
+    name: int | str
+    message: object
+
+
+class PtyDevice:
+    """The device end of a pseudo-terminal: the driver under test opens `path`; bytes move without blocking."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.master, self._slave = pty.openpty()
+        for fd in (self.master, self._slave):
+            tty.setraw(fd)
+        os.set_blocking(self.master, False)
+        # The slave fd stays open here: closing it would give EIO on the master whenever the driver closes its end.
+        self.path = os.ttyname(self._slave)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: list[asyncio.Task] = []
+        self.bytes_in = 0
+
+    def start(self) -> None:
+        """Begin serving on the running event loop."""
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(self.master, self._readable)
+        self._tasks = [asyncio.create_task(coro) for coro in self._loops()]
+
+    def _loops(self) -> list:
+        return []
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            return
+        self.bytes_in += len(data)
+        self._on_bytes(data, time.monotonic())
+
+    def _on_bytes(self, data: bytes, t_s: float) -> None:
+        raise NotImplementedError
+
+    def write(self, data: bytes) -> bool:
+        """Write without blocking; a full pty buffer (nobody reading) is a counted drop, like a UART overrun."""
+        try:
+            written = os.write(self.master, data)
+        except (BlockingIOError, OSError):
+            written = 0
+        if written != len(data):
+            count_drop(self.name, "tx_overrun")
+            return False
+        return True
+
+    def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        if self._loop is not None:
+            self._loop.remove_reader(self.master)
+            self._loop = None
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _frame_us(frame: RcFrame, count: int) -> list[int]:
+    """Internal-order values of `frame`, padded with 1500 to `count` channels."""
+    values = to_internal(frame)
+    return values + [1500] * max(0, count - len(values))
+
+
+class InavTwin(PtyDevice):
+    def __init__(
+        self,
+        protocol: Literal["msp", "mavlink"] = "msp",
+        *,
+        channels: ChannelSettings = ChannelSettings(),
+        msp_override_channels: int = 0b1111,
+        box_channel: int = 6,
+        box_range_us: tuple[int, int] = (1700, 2100),
+        has_override_box: bool = True,
+        failsafe_delay: int = 5,
+        failsafe_recovery_delay: int = 5,
+        failsafe_throttle_us: int = 1000,
+        rx_rate_hz: float = 100.0,
+        rc_channel_count: int = 16,
+        system_id: int = 1,
+        on_rc: Callable[[RcFrame, float], None] | None = None,
+        name: str = "inav_twin",
+    ):
+        if protocol not in ("msp", "mavlink"):
+            raise ValueError(f"InavTwin protocol must be 'msp' or 'mavlink', got {protocol!r}")
+        super().__init__(name)
+        self.protocol = protocol
+        self.channels = channels
+        self.override_mask = msp_override_channels & ~(1 << (box_channel - 1))  # the box's channel is never overridden
+        self.box_channel = box_channel
+        self.box_range_us = box_range_us
+        self.box_ids = (0, 1, 2, 3, msp.BOX_ID_FAILSAFE) + ((msp.BOX_ID_MSP_RC_OVERRIDE,) if has_override_box else ())
+        self.failsafe_throttle_us = failsafe_throttle_us
+        self.rx_rate_hz = rx_rate_hz
+        self.rc_channel_count = rc_channel_count
+        self.system_id = system_id
+        self.on_rc = on_rc
+        self.commands: deque[ReceivedCommand] = deque(maxlen=200_000)
+        self._t0_s = time.monotonic()
+
+        # MSP mode: the pilot's receiver on iNav, and the override link.
+        self._pilot: RcFrame | None = RcFrame(aux_us=(1000,) * (rc_channel_count - 4))
+        self._pilot_timer = main_rx_timer(0.1, failsafe_delay, failsafe_recovery_delay)
+        self._override_timer = msp_override_timer(failsafe_delay, failsafe_recovery_delay)
+        arm_index = channels.arm_channel - 1
+        self._override_us = [1500, 1500, 1500, RX_MIN_US] + [1500] * (rc_channel_count - 4)
+        self._override_us[arm_index] = 1000
+        self._msp_decoder = msp.MspDecoder(name)
+
+        # MAVLink mode: iNav's only receiver.
+        self._mav_us = [MAVLINK_INITIAL_US] * 18
+        self._mav_timer = main_rx_timer(0.1, failsafe_delay, failsafe_recovery_delay)
+        self._codec = MavlinkCodec(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, name)
+        self.stream_rates_hz = {"ATTITUDE": 2.0, "RC_CHANNELS": 1.0, "SYS_STATUS": 2.0}
+
+        self._held: RcFrame = RcFrame(aux_us=(1500,) * (rc_channel_count - 4))
+        self.flying: RcFrame = self._held
+        self.failsafe = True
+        self.override_active = False
+        self._armed_setting: bool | None = None
+        self.armed = False
+        self.was_ever_armed = False
+        self.attitude_rad = (0.0, 0.0, 0.0)
+        self.rates_radps = (0.0, 0.0, 0.0)
+
+    # ----- setters for tests and the simulator --------------------------------------------------------------------
+    def set_pilot(self, frame: RcFrame | None) -> None:
+        """The pilot's sticks and switches (MSP mode: on iNav's own receiver). None = the receiver went silent."""
+        self._pilot = frame
+
+    def set_attitude(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
+        """Attitude in the Telemetry convention (MAVLink ATTITUDE: pitch positive nose up)."""
+        self.attitude_rad = (roll_rad, pitch_rad, yaw_rad)
+
+    def set_rates(self, p_radps: float, q_radps: float, r_radps: float) -> None:
+        self.rates_radps = (p_radps, q_radps, r_radps)
+
+    def set_armed(self, armed: bool | None) -> None:
+        """Force armed / disarmed; None follows the arm channel of the flown channels (> 1700 arms, < 1300 disarms)."""
+        self._armed_setting = armed
+
+    def t_s(self) -> float:
+        """Seconds since the twin was made (its boot clock)."""
+        return time.monotonic() - self._t0_s
+
+    # ----- the RX cycle -------------------------------------------------------------------------------------------
+    def _box_active(self, pilot: RcFrame) -> bool:
+        value = pilot.channel_us(self.box_channel)
+        low, high = self.box_range_us
+        return value is not None and low <= value <= high
+
+    def _failsafe_frame(self) -> RcFrame:
+        return self._held.with_flight(roll_us=1500, pitch_us=1500, yaw_us=1500, throttle_us=self.failsafe_throttle_us)
+
+    def rx_cycle(self, t_s: float) -> RcFrame:
+        """Decide what iNav flies now (and call `on_rc`); driven by frames and by the periodic tick."""
+        if self.protocol == "msp":
+            frame, failsafe = self._msp_cycle(t_s)
+        else:
+            state = self._mav_timer.state(t_s)
+            failsafe = state is RxState.FAILSAFE
+            if state is RxState.OK:
+                self._held = from_wire(self._mav_us[: self.rc_channel_count], self.channels)
+            frame = self._failsafe_frame() if failsafe else self._held
+        if failsafe != self.failsafe:
+            log.info("inav_twin_failsafe" if failsafe else "inav_twin_failsafe_cleared", twin=self.name, t_s=t_s)
+        self.failsafe = failsafe
+        self.flying = frame
+        self._update_armed(frame)
+        if self.on_rc is not None:
+            self.on_rc(frame, t_s)
+        return frame
+
+    def _msp_cycle(self, t_s: float) -> tuple[RcFrame, bool]:
+        if self._pilot is not None:
+            self._pilot_timer.frame(t_s)
+        state = self._pilot_timer.state(t_s)
+        if state is RxState.OK and self._pilot is not None:
+            self._held = self._pilot
+        if state is RxState.FAILSAFE:
+            self.override_active = False
+            return self._failsafe_frame(), True
+        pilot = self._held
+        self.override_active = self._box_active(pilot) and self._override_timer.state(t_s) is not RxState.FAILSAFE
+        if not self.override_active:
+            return pilot, False
+        values = _frame_us(pilot, len(self._override_us))
+        for i, v in enumerate(self._override_us):
+            if self.override_mask >> i & 1:
+                values[i] = v
+        return from_internal(values), False
+
+    def _update_armed(self, frame: RcFrame) -> None:
+        if self._armed_setting is not None:
+            armed = self._armed_setting
+        else:
+            arm_us = frame.channel_us(self.channels.arm_channel) or 1000
+            armed = True if arm_us > 1700 else False if arm_us < 1300 else self.armed
+        if armed != self.armed:
+            log.info("inav_twin_armed" if armed else "inav_twin_disarmed", twin=self.name)
+        self.armed = armed
+        self.was_ever_armed |= armed
+
+    async def _rx_loop(self) -> None:
+        period_s = 1.0 / self.rx_rate_hz
+        while True:
+            self.rx_cycle(self.t_s())
+            await asyncio.sleep(period_s)
+
+    def _loops(self) -> list:
+        return [self._rx_loop()] + ([self._stream_loop()] if self.protocol == "mavlink" else [])
+
+    # ----- bytes in -----------------------------------------------------------------------------------------------
+    def _on_bytes(self, data: bytes, t_mono_s: float) -> None:
+        if self.protocol == "msp":
+            for frame in self._msp_decoder.feed(data):
+                self.commands.append(ReceivedCommand(t_mono_s, frame.cmd, frame))
+                if frame.direction == "<":
+                    self._answer_msp(frame)
+        else:
+            for message in self._codec.feed(data):
+                self.commands.append(ReceivedCommand(t_mono_s, message.get_type(), message))
+                self._handle_mavlink(message)
+
+    # ----- MSP ----------------------------------------------------------------------------------------------------
+    def _answer_msp(self, request: msp.MspFrame) -> None:
+        try:
+            payload = self._msp_reply_payload(request)
+            reply = msp.MspFrame(">", request.cmd, payload, request.framing)
+        except (KeyError, RemoteProtocolError, LocalProtocolError):
+            reply = msp.MspFrame("!", request.cmd, b"", request.framing)
+        self.write(msp.encode(reply))
+
+    def _msp_reply_payload(self, request: msp.MspFrame) -> bytes:
+        cmd = request.cmd
+        if cmd == msp.MSP_SET_RAW_RC:
+            self._apply_set_raw_rc(msp.parse_set_raw_rc(request.payload))
+            return b""
+        if cmd == msp.MSP_RC:
+            return msp.encode_rc(_frame_us(self.flying, self.rc_channel_count))
+        if cmd == msp.MSP_ATTITUDE:
+            roll, pitch, yaw = (math.degrees(a) for a in self.attitude_rad)
+            # MSP pitch has the opposite sign of MAVLink's (iNav negates it for ATTITUDE).
+            return msp.encode_attitude(msp.MspAttitude(round(roll * 10), round(-pitch * 10), round(yaw) % 360))
+        if cmd == msp.MSP_RAW_IMU:
+            return msp.encode_raw_imu(self._raw_imu())
+        if cmd == msp.MSP2_INAV_STATUS:
+            return msp.encode_inav_status(self._status())
+        if cmd == msp.MSP_BOXIDS:
+            return msp.encode_boxids(self.box_ids)
+        raise KeyError(cmd)
+
+    def _apply_set_raw_rc(self, wire_us: tuple[int, ...]) -> None:
+        # Channels beyond the payload arrive as 0 (an invalid pulse), exactly as iNav fills them.
+        padded = list(wire_us) + [0] * max(0, len(self._override_us) - len(wire_us))
+        internal = to_internal(from_wire(padded, self.channels))
+        flight_valid = True
+        for i, v in enumerate(internal[: len(self._override_us)]):
+            if RX_MIN_US <= v <= RX_MAX_US:
+                self._override_us[i] = v
+            elif i < 4:
+                flight_valid = False
+        t_s = self.t_s()
+        if flight_valid:
+            self._override_timer.frame(t_s)
+        self.rx_cycle(t_s)
+
+    def _raw_imu(self) -> msp.MspRawImu:
+        roll, pitch, _ = self.attitude_rad
+        lsb = msp.MspRawImu.ACC_LSB_PER_G
+        acc = (round(-math.sin(pitch) * lsb), round(math.sin(roll) * math.cos(pitch) * lsb),
+               round(math.cos(roll) * math.cos(pitch) * lsb))
+        gyro = tuple(round(math.degrees(w)) for w in self.rates_radps)
+        return msp.MspRawImu(acc, gyro)  # type: ignore[arg-type]
+
+    def _status(self) -> msp.InavStatus:
+        flags = (msp.ARMING_FLAG_ARMED if self.armed else 0) | (msp.ARMING_FLAG_WAS_EVER_ARMED if self.was_ever_armed else 0)
+        if self.failsafe:
+            flags |= msp.ARMING_FLAG_FAILSAFE_SYSTEM
+        active = {0: self.armed, 1: True, msp.BOX_ID_FAILSAFE: self.failsafe,
+                  msp.BOX_ID_MSP_RC_OVERRIDE: self._box_active(self._held)}
+        mask = sum(1 << i for i, box in enumerate(self.box_ids) if active.get(box, False))
+        return msp.InavStatus(1000, 0, 1, 10, 0, flags, mask, 4, 0)
+
+    # ----- MAVLink ------------------------------------------------------------------------------------------------
+    def _handle_mavlink(self, message) -> None:
+        kind = message.get_type()
+        if kind == "RC_CHANNELS_OVERRIDE":
+            if message.target_system != self.system_id or message.target_component not in (0, mavlink.MAV_COMP_ID_AUTOPILOT1):
+                return
+            for i, v in enumerate(rc_override_values(message)):
+                if v is not None:
+                    self._mav_us[i] = v
+            t_s = self.t_s()
+            self._mav_timer.frame(t_s)
+            self.rx_cycle(t_s)
+        elif kind == "REQUEST_DATA_STREAM":
+            by_stream = {mavlink.MAV_DATA_STREAM_EXTRA1: "ATTITUDE", mavlink.MAV_DATA_STREAM_RC_CHANNELS: "RC_CHANNELS",
+                         mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: "SYS_STATUS"}
+            name = by_stream.get(message.req_stream_id)
+            if name is not None:
+                self.stream_rates_hz[name] = float(message.req_message_rate) if message.start_stop else 0.0
+        elif kind == "COMMAND_LONG" and message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = {mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE", mavlink.MAVLINK_MSG_ID_RC_CHANNELS: "RC_CHANNELS",
+                    mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS"}.get(int(message.param1))
+            interval_us = message.param2
+            accepted = name is not None
+            if accepted:
+                # 50 Hz is iNav's telemetry scheduler ceiling; -1 disables, 0 keeps the default.
+                if interval_us < 0:
+                    self.stream_rates_hz[name] = 0.0
+                elif interval_us > 0:
+                    self.stream_rates_hz[name] = min(50.0, 1e6 / interval_us)
+            result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_UNSUPPORTED
+            self.write(self._codec.encode(self._codec.mav.command_ack_encode(message.command, result)))
+
+    def _mavlink_message(self, name: str):
+        mav = self._codec.mav
+        boot_ms = int(self.t_s() * 1000) & 0xFFFFFFFF
+        if name == "HEARTBEAT":
+            base_mode = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                         | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0))
+            status = (mavlink.MAV_STATE_CRITICAL if self.failsafe
+                      else mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
+            return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base_mode, 0, status)
+        if name == "ATTITUDE":
+            return mav.attitude_encode(boot_ms, *self.attitude_rad, *self.rates_radps)
+        if name == "RC_CHANNELS":
+            values = _frame_us(self.flying, 18)[:18]
+            return mav.rc_channels_encode(boot_ms, min(self.rc_channel_count, 18), *values, 255)
+        return mav.sys_status_encode(0, 0, 0, 100, 16000, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    async def _stream_loop(self) -> None:
+        """HEARTBEAT at 1 Hz and each stream at its requested rate (100 Hz scheduler)."""
+        next_due: dict[str, float] = {}
+        while True:
+            now = time.monotonic()
+            rates = {"HEARTBEAT": 1.0, **self.stream_rates_hz}
+            for name, rate_hz in rates.items():
+                if rate_hz <= 0:
+                    continue
+                due = next_due.get(name, now)
+                if now >= due:
+                    self.write(self._codec.encode(self._mavlink_message(name)))
+                    next_due[name] = max(due + 1.0 / rate_hz, now)
+            await asyncio.sleep(0.01)
