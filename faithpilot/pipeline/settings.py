@@ -10,10 +10,11 @@ from faithpilot.settings_base import Section
 
 
 class NoiseSettings(Section):
-    #: Per-pixel refractory period across both polarities, µs. Reference: 200 000 µs.
+    #: Per-pixel refractory period across both polarities, µs: an event closer than this to the pixel's last
+    #: accepted event is dropped. 0 disables it. Reference: 200 000 µs.
     refractory_us: int = Field(10_000, ge=0, le=1_000_000)
     #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
-    #: 0 disables the filter.
+    #: 0 disables the filter. Reference: none (the authors had no such filter).
     background_window_us: int = Field(5_000, ge=0, le=1_000_000)
 
 
@@ -24,7 +25,9 @@ class FlowSettings(Section):
     min_points: int = Field(8, ge=3, le=121)
     #: Oldest neighbour timestamp used, µs. Reference: 1 500 000.
     max_age_us: int = Field(1_500_000, ge=1_000, le=10_000_000)
-    #: Gap cut: truncate the sorted neighbours at a time jump larger than this factor times the first dt. Reference: 4.
+    #: Gap cut: the neighbours sorted by age are truncated at the first jump between consecutive ages larger than
+    #: this factor times the age of the min_points-th youngest point (the local time per pixel). Reference: 4
+    #: (against the first non-collinear neighbour's age, which jitter makes fragile on oblique edges).
     gap_factor: float = Field(4.0, ge=1.0, le=100.0)
     #: Normalised mean squared error accepted after the outlier refit. Reference: 0.0625 (= 0.25^2).
     max_nmse: float = Field(0.0625, gt=0.0, le=10.0)
@@ -34,6 +37,16 @@ class FlowSettings(Section):
     max_speed_px_per_s: float = Field(4300.0, gt=0.0, le=1e6)
     #: Smallest accepted normal-flow speed, px/s (slower fits are stale surfaces).
     min_speed_px_per_s: float = Field(1.0, ge=0.0, le=1e4)
+    #: Degenerate-patch cut: the determinant of the fit points' centred position scatter (Sxx*Syy - Sxy^2) must reach
+    #: this, px^4. Reference: 1e-8 in normalised units^4, i.e. x f^4 (f ~ 212.6 px, f^4 ~ 2.0e9) ~ 20 px^4.
+    min_determinant_px4: float = Field(20.0, ge=0.0, le=1e6)
+
+    @model_validator(mode="after")
+    def _check_points_fit_in_patch(self):
+        patch = (2 * self.radius_px + 1) ** 2
+        if self.min_points > patch:
+            raise ValueError(f"min_points = {self.min_points}: more than the {patch} pixels of a radius_px = {self.radius_px} patch")
+        return self
 
 
 class DerotationSettings(Section):
@@ -41,7 +54,8 @@ class DerotationSettings(Section):
     #: Camera optical axes (x right, y down, z forward) as signed IMU axes: "+x", "-z", ...
     #: The ODA recordings (rpg driver) need ["+x", "-y", "+z"] with libcaer's y-up IMU frame.
     camera_from_imu: tuple[str, str, str] = ("+x", "-y", "+z")
-    #: Gyro rates are averaged over this window ending at the batch's last event, µs.
+    #: Gyro rates are averaged over this window ending at the batch's last event, µs (the requested window is
+    #: clipped to it); 0 averages over the whole requested window.
     gyro_window_us: int = Field(10_000, ge=0, le=1_000_000)
 
     @model_validator(mode="after")
