@@ -252,6 +252,8 @@ class Dvs240Source:
         self._backend = backend
         self.connected = False
         self.device_info: DeviceInfo | None = None
+        #: why the camera is not streaming (None while connected): missing, refused, unplugged
+        self.last_error: str | None = None
         self._counters = {"connects": 0, "disconnects": 0, "open_failures": 0, "events": 0, "imu_samples": 0}
         self._bytes_closed = 0
         self._camera: _Camera | None = None
@@ -267,18 +269,16 @@ class Dvs240Source:
     async def run(self, on_data: OnData) -> None:
         loop = asyncio.get_running_loop()
         backend = self._backend or await asyncio.to_thread(default_backend)
-        last_failure = None
         while True:
             try:
                 camera = await asyncio.to_thread(_Camera.open, self.settings, backend)
             except DeviceMissing as exc:
                 self._counters["open_failures"] += 1
-                if str(exc) != last_failure:  # log a changed reason once, not every retry
+                if str(exc) != self.last_error:  # log a changed reason once, not every retry
                     log.warning("dvs240_unavailable", reason=str(exc), retry_s=self.settings.reconnect_interval_s)
-                    last_failure = str(exc)
+                    self.last_error = str(exc)
                 await asyncio.sleep(self.settings.reconnect_interval_s)
                 continue
-            last_failure = None
             self._camera = camera
             lost: asyncio.Future[str] = loop.create_future()
 
@@ -293,17 +293,19 @@ class Dvs240Source:
             try:
                 await asyncio.to_thread(camera.start, _Handoff(loop, on_batch).put, on_lost)
                 self.connected = True
+                self.last_error = None
                 self.device_info = camera.info
                 self._counters["connects"] += 1
                 log.info("dvs240_connected", serial=camera.serial, logic=camera.info.logic_version,
                          patch=camera.info.logic_patch, imu_type=camera.info.imu_type,
                          size=f"{camera.info.columns}x{camera.info.rows}")
-                reason = await lost
+                self.last_error = "lost: " + await lost
                 self._counters["disconnects"] += 1
-                log.warning("dvs240_lost", reason=reason, retry_s=self.settings.reconnect_interval_s)
+                log.warning("dvs240_lost", reason=self.last_error, retry_s=self.settings.reconnect_interval_s)
             except usb.core.USBError as exc:  # unplugged during the start sequence
+                self.last_error = "lost during start: " + _describe_usb_error(exc)
                 self._counters["disconnects"] += 1
-                log.warning("dvs240_lost", reason=_describe_usb_error(exc), during="start")
+                log.warning("dvs240_lost", reason=self.last_error)
             finally:
                 self.connected = False
                 # shielded: a second cancel must not leave the camera running

@@ -309,11 +309,16 @@ def _decode_words(words, state, counters, columns, rows, invert_xy, imu_sign, te
                     if state[_S_IMU_COUNT] == IMU_BYTES:
                         a_div = 16384.0 / (1 << state[_S_ACCEL_FS])
                         g_div = 65536.0 / (500.0 * (1 << state[_S_GYRO_FS]))
+                        mask = state[_S_IMU_MASK]
+                        # groups the scale word declares absent are NaN, not a fake zero (no word: accel only)
+                        a_div = a_div if mask == 0 or mask & 4 else np.nan
+                        g_div = g_div if mask & 2 else np.nan
+                        t_div = temp_div if mask & 1 else np.nan
                         imu_t[n_imu] = (overflow << 31) + ts
                         imu_ax[n_imu] = imu_sign[0] * state[_S_IMU_RAW + 0] / a_div * STANDARD_GRAVITY_MPS2
                         imu_ay[n_imu] = imu_sign[1] * state[_S_IMU_RAW + 1] / a_div * STANDARD_GRAVITY_MPS2
                         imu_az[n_imu] = imu_sign[2] * state[_S_IMU_RAW + 2] / a_div * STANDARD_GRAVITY_MPS2
-                        imu_temp[n_imu] = state[_S_IMU_RAW + 3] / temp_div + temp_offset_c
+                        imu_temp[n_imu] = state[_S_IMU_RAW + 3] / t_div + temp_offset_c
                         imu_gx[n_imu] = imu_sign[0] * state[_S_IMU_RAW + 4] / g_div * deg
                         imu_gy[n_imu] = imu_sign[1] * state[_S_IMU_RAW + 5] / g_div * deg
                         imu_gz[n_imu] = imu_sign[2] * state[_S_IMU_RAW + 6] / g_div * deg
@@ -374,7 +379,8 @@ class Dvs240Decoder:
     """Bytes of the bulk IN endpoint -> (events EVENT_DTYPE, imu IMU_DTYPE), keeping every bit of state between feeds.
 
     `t_us` is the device clock in µs, 64-bit: (overflow count << 31) + the 32-bit libcaer timestamp. IMU samples are
-    ignored until the first IMU start word (as libcaer). Drops are counted in `counters` and `faithpilot.queues.DROPS`.
+    ignored until the first IMU start word (as libcaer); a sample's time is the current time at its end word, and
+    the groups its scale word marks absent are NaN. Drops are counted in `counters` and `faithpilot.queues.DROPS`.
     """
 
     def __init__(self, settings: DvsSettings, *, columns: int = 240, rows: int = 180, invert_xy: bool = False,
