@@ -52,8 +52,8 @@ class Flight:
             c.observe_telemetry(telemetry(t, **self.tel))
         if "crsf" not in self.silent:
             c.observe_pilot(t, self.pilot)
-        if decision is not None:
-            c.observe_decision(t, decision)
+        if "pipeline" not in self.silent:
+            c.observe_decision(t, decision or Decision(False, 0, "clear"))
         command = c.tick(t)
         self.commands.append((t, c.mode, command))
         self.t_us += TICK_US
@@ -125,8 +125,10 @@ def test_min_interval_between_avoidances():
 
 def test_decision_used_once_and_only_when_fresh():
     flight = engaged()
+    flight.silent = {"pipeline"}
     flight.core.observe_decision(flight.t_us - 200_000, Decision(True, 1))  # older than decision_max_age_ms
     flight.tick()
+    flight.silent = set()
     assert flight.core.mode is Mode.CRUISE
     flight.tick(Decision(False, 0))
     assert flight.core.mode is Mode.CRUISE
@@ -234,6 +236,15 @@ def test_descend_gives_up_after_descend_max_s():
     assert flight.core.mode is Mode.FAILSAFE and isinstance(flight.commands[-1][2], RcFrame)
     flight.run(0.1)
     assert isinstance(flight.commands[-1][2], Release) and "descend_max_s" in flight.commands[-1][2].reason
+
+
+def test_pipeline_silence_descends():
+    flight = engaged()
+    flight.silent = {"pipeline"}
+    flight.run(0.3)
+    assert isinstance(flight.commands[-2][2], RcFrame) and flight.commands[-2][1] is Mode.CRUISE
+    flight.tick()
+    assert flight.core.mode is Mode.FAILSAFE and flight.core.last_failsafe.reasons == ("pipeline_stale->descend",)
 
 
 @pytest.mark.parametrize(("silent", "timeout_ms"), [("tfmini", 200), ("telemetry", 300)])

@@ -91,6 +91,7 @@ class FlightCore:
 
     def observe_decision(self, t_us: int, decision) -> None:
         """The pipeline's decision for one batch (anything with collision, roll_direction and reason)."""
+        self.freshness.mark(Input.PIPELINE, t_us)
         self._decision = DecisionObservation(t_us, bool(decision.collision), int(decision.roll_direction), str(decision.reason))
         self._decision_used = False
 
@@ -160,6 +161,7 @@ class FlightCore:
             tfmini_stale=stale(Input.TFMINI, now_us),
             telemetry_lost=stale(Input.TELEMETRY, now_us),
             crsf_lost=self.mavlink and stale(Input.CRSF, now_us),
+            pipeline_stale=stale(Input.PIPELINE, now_us),
             altitude_unavailable=range_unavailable(now_us, self._range_t_us, self.control.altitude),
             fc_failsafe=tel is not None and tel.failsafe,
         )

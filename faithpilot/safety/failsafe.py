@@ -34,6 +34,7 @@ class FailsafeFlags:
     telemetry_lost: bool = False
     #: Only meaningful on the MAVLink backend, where the pilot's CRSF receiver is read by faithpilot.
     crsf_lost: bool = False
+    pipeline_stale: bool = False
     #: The altitude hold ran out of range data for longer than dropout_hold_s.
     altitude_unavailable: bool = False
     #: iNav reports its own RX/override failsafe.
@@ -54,6 +55,7 @@ def rules_from_settings(settings: SafetySettings) -> dict[str, Action]:
         "tfmini_stale": Action.from_setting(settings.on_tfmini_stale),
         "telemetry_lost": Action.from_setting(settings.on_telemetry_lost),
         "crsf_lost": Action.from_setting(settings.on_crsf_lost),
+        "pipeline_stale": Action.from_setting(settings.on_pipeline_stale),
         **FIXED_RULES,
     }
 

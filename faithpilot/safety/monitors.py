@@ -18,6 +18,7 @@ class Input(str, Enum):
     TFMINI = "tfmini"
     TELEMETRY = "telemetry"
     CRSF = "crsf"
+    PIPELINE = "pipeline"  # decisions, i.e. the vision pipeline end to end
 
 
 def timeouts_us(settings: SafetySettings) -> dict[Input, int]:
@@ -27,6 +28,7 @@ def timeouts_us(settings: SafetySettings) -> dict[Input, int]:
         Input.TFMINI: settings.tfmini_timeout_ms * 1000,
         Input.TELEMETRY: settings.telemetry_timeout_ms * 1000,
         Input.CRSF: settings.crsf_timeout_ms * 1000,
+        Input.PIPELINE: settings.pipeline_timeout_ms * 1000,
     }
 
 

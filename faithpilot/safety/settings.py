@@ -20,11 +20,14 @@ class SafetySettings(Section):
     tfmini_timeout_ms: int = Field(200, ge=10, le=10_000)
     telemetry_timeout_ms: int = Field(300, ge=10, le=10_000)
     crsf_timeout_ms: int = Field(100, ge=10, le=10_000)
+    #: No pipeline decision for this long (pipeline stuck, behind, or failing) means flying blind, ms.
+    pipeline_timeout_ms: int = Field(300, ge=10, le=10_000)
     on_dvs_stale: FailsafeAction = "descend"
     on_imu_stale: FailsafeAction = "descend"
     on_tfmini_stale: FailsafeAction = "release"
     on_telemetry_lost: FailsafeAction = "release"
     on_crsf_lost: FailsafeAction = "release"
+    on_pipeline_stale: FailsafeAction = "descend"
     descend_rate_mps: float = Field(0.3, gt=0.0, le=2.0)
     descend_release_height_m: float = Field(0.3, ge=0.0, le=5.0)
     descend_max_s: float = Field(5.0, gt=0.0, le=60.0)

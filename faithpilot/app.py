@@ -1,0 +1,411 @@
+"""`faithpilot run`: the flight process.
+
+One asyncio loop; one TaskGroup owns every task: a task per device (camera, TFMini, iNav link, CRSF receiver), the
+pipeline consuming event batches (a LatestQueue: the oldest batch is dropped and counted), a fixed-rate control loop
+calling `FlightCore.tick` and writing its command, the status line and the stop watcher. The pipeline runs in a worker
+thread (numba releases the GIL) so the control loop ticks on time. The override is released on every way out:
+normal stop, SIGTERM, an exception, KeyboardInterrupt.
+
+Devices come from `build_devices(config)`; tests, benchmarks and the simulator pass their own `Devices` (twins, the
+fake USB backend) and may pass a clock, a pipeline function and a stop event.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import importlib
+import signal
+import statistics
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+import structlog
+
+from faithpilot.config import ConfigError, FaithpilotConfig, load_config
+from faithpilot.control.batching import Batch, EventBatcher
+from faithpilot.control.commands import Release
+from faithpilot.control.core import FlightCore
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.errors import DeviceMissing
+from faithpilot.logs import configure_logging
+from faithpilot.queues import DROPS, LatestQueue, count_drop
+from faithpilot.sdnotify import Notifier
+
+log = structlog.get_logger()
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_CONFIG = 2
+EXIT_DEVICE_MISSING = 3
+EXIT_INTERRUPTED = 130
+
+#: Batches waiting for the pipeline; more means the pipeline is behind and the oldest is stale anyway.
+BATCH_QUEUE_SIZE = 2
+
+
+# ----- devices ------------------------------------------------------------------------------------------------------
+class CameraSource(Protocol):
+    async def run(self, on_data: Callable[[np.ndarray, np.ndarray], None]) -> None: ...
+
+
+class RangeSource(Protocol):
+    async def run(self, on_range: Callable[[float | None, int], None]) -> None: ...
+
+
+class PilotReceiver(Protocol):
+    """The pilot's CRSF receiver (MAVLink backend): newest CRC-valid frame and its host receive time."""
+
+    latest: RcFrame | None
+    latest_t_us: int | None
+
+    async def run(self) -> None: ...
+
+
+@dataclass
+class Devices:
+    camera: CameraSource
+    rangefinder: RangeSource
+    fc: Any  # drivers.fc_link.FlightControllerLink
+    pilot: PilotReceiver | None = None
+    #: A stand-in for the vision pipeline, (events, imu) -> result with `.decision`; None runs the real one.
+    pipeline: Callable[[np.ndarray, np.ndarray], Any] | None = None
+
+
+def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
+    """The real devices from the config. The camera is looked for now (it is the one device whose driver would
+    otherwise wait for it forever); serial ports that cannot be opened raise DeviceMissing when their task starts."""
+    from faithpilot.drivers.dvs240 import Dvs240Source, default_backend, find_cameras
+    from faithpilot.drivers.tfmini import TfminiSource
+
+    d = config.drivers
+    backend = usb_backend or default_backend()
+    if not find_cameras(backend):
+        raise DeviceMissing(f"DVS240: no camera with VID {d.dvs.vendor_id:04x} PID {d.dvs.product_id:04x} on USB")
+    camera = Dvs240Source(d.dvs, backend)
+    rangefinder = TfminiSource(d.tfmini)
+    if d.flight_controller.backend == "mavlink":
+        from faithpilot.drivers.crsf import CrsfReceiver
+        from faithpilot.drivers.inav_mavlink import MavlinkLink
+
+        fc = MavlinkLink(d.flight_controller, d.channels)
+        return Devices(camera, rangefinder, fc, CrsfReceiver(d.crsf, d.channels, on_frame=fc.on_pilot_frame))
+    from faithpilot.drivers.inav_msp import MspLink
+
+    return Devices(camera, rangefinder, MspLink(d.flight_controller, d.channels))
+
+
+# ----- clock and pipeline -------------------------------------------------------------------------------------------
+class MonotonicClock:
+    """Host monotonic µs, the time base the drivers stamp their data with."""
+
+    def now_us(self) -> int:
+        return time.monotonic_ns() // 1000
+
+    async def sleep_until_us(self, t_us: int) -> None:
+        await asyncio.sleep(max(0.0, (t_us - self.now_us()) * 1e-6))
+
+
+def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray], Any]:
+    """The vision pipeline as one function of a batch (events, imu) -> BatchResult, keeping its state."""
+    from faithpilot.pipeline.batch import PipelineState, run_batch
+
+    state = PipelineState.create(config)
+    return lambda events, imu: run_batch(events, imu, state, config)
+
+
+# ----- statistics ---------------------------------------------------------------------------------------------------
+@dataclass
+class LatencySample:
+    """One batch: its last event received -> its decision observed -> the first command written after that."""
+
+    last_event_host_us: int
+    decision_us: int
+    command_us: int
+
+
+@dataclass
+class FlightStats:
+    counts: Counter = field(default_factory=Counter)
+    pipeline_latency_us: list[int] = field(default_factory=list)
+    tick_lateness_us: list[int] = field(default_factory=list)
+    #: Every latency sample of the run when `keep_latency` is set (the latency benchmark), else the last period's.
+    latency: list[LatencySample] = field(default_factory=list)
+    keep_latency: bool = False
+
+    def reset_period(self) -> None:
+        self.counts.clear()
+        self.pipeline_latency_us.clear()
+        self.tick_lateness_us.clear()
+        if not self.keep_latency:
+            self.latency.clear()
+
+
+def _summary_us(values: list[int]) -> dict[str, float] | None:
+    if not values:
+        return None
+    return {"p50_ms": round(statistics.median(values) / 1000, 2), "max_ms": round(max(values) / 1000, 2)}
+
+
+# ----- the process --------------------------------------------------------------------------------------------------
+class _Stop(Exception):
+    """Raised by the stop watcher to end the TaskGroup on purpose."""
+
+
+class FlightProcess:
+    def __init__(
+        self,
+        config: FaithpilotConfig,
+        devices: Devices,
+        *,
+        dry_run: bool = False,
+        clock=None,
+        pipeline: Callable[[np.ndarray, np.ndarray], Any] | None = None,
+        core: FlightCore | None = None,
+        notifier: Notifier | None = None,
+        stats: FlightStats | None = None,
+    ):
+        self.config = config
+        self.devices = devices
+        self.dry_run = dry_run
+        self.clock = clock or MonotonicClock()
+        self.pipeline = pipeline or devices.pipeline
+        self.core = core or FlightCore(config)
+        self.notifier = notifier or Notifier()
+        self.stats = stats or FlightStats()
+        batch_us = round(config.pipeline.batch_ms * 1000)
+        self.batcher = EventBatcher(batch_us, imu_history_us=config.pipeline.derotation.gyro_window_us)
+        self.batches: LatestQueue[Batch] = LatestQueue(BATCH_QUEUE_SIZE, "pipeline_batches")
+        self._pending_latency: list[tuple[int, int]] = []
+        self._finished = False  # once released for good, nothing is sent again
+        self._released = False
+
+    # ----- device callbacks (on the loop thread) ----------------------------------------------------------------
+    def _on_camera(self, events: np.ndarray, imu: np.ndarray) -> None:
+        now = self.clock.now_us()
+        if len(events):
+            self.core.observe_dvs(now)
+            self.stats.counts["events"] += len(events)
+        if len(imu):
+            self.core.observe_imu(now)
+            self.stats.counts["imu"] += len(imu)
+        for batch in self.batcher.push(events, imu, now):
+            self.batches.offer(batch)
+
+    def _on_range(self, distance_m: float | None, strength: int) -> None:
+        self.core.observe_range(self.clock.now_us(), distance_m)
+        self.stats.counts["ranges"] += 1
+
+    # ----- tasks ------------------------------------------------------------------------------------------------
+    async def _pipeline_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        pipeline = self.pipeline
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pipeline") as executor:
+            if pipeline is None:  # built in the worker: importing and loading numba kernels takes a while
+                pipeline = await loop.run_in_executor(executor, make_pipeline, self.config)
+            while True:
+                batch = await self.batches.get()
+                self.batches.task_done()
+                try:
+                    result = await loop.run_in_executor(executor, pipeline, batch.events, batch.imu)
+                except Exception as exc:  # a bad batch must not end the flight; lasting failure trips pipeline_stale
+                    count_drop("pipeline", type(exc).__name__)
+                    log.error("pipeline_failed", error=repr(exc), events=len(batch.events), exc_info=exc)
+                    continue
+                now = self.clock.now_us()
+                self.core.observe_decision(now, result.decision)
+                self.stats.counts["batches"] += 1
+                self.stats.pipeline_latency_us.append(now - batch.last_event_host_us)
+                self._pending_latency.append((batch.last_event_host_us, now))
+
+    async def _control_task(self) -> None:
+        period_us = round(1e6 / self.config.control.rate_hz)
+        fc, pilot = self.devices.fc, self.devices.pilot
+        last_tel = None
+        last_pilot_t = None
+        next_us = self.clock.now_us()
+        ready = False
+        while True:
+            await self.clock.sleep_until_us(next_us)
+            now = self.clock.now_us()
+            self.stats.tick_lateness_us.append(now - next_us)
+            tel = fc.telemetry
+            if tel is not None and tel is not last_tel:
+                self.core.observe_telemetry(tel)
+                last_tel = tel
+            if pilot is not None and pilot.latest is not None and pilot.latest_t_us != last_pilot_t:
+                self.core.observe_pilot(pilot.latest_t_us, pilot.latest)
+                last_pilot_t = pilot.latest_t_us
+            command = self.core.tick(now)
+            await self._apply(command)
+            self._close_latency(self.clock.now_us())
+            self.stats.counts["ticks"] += 1
+            if not ready:
+                ready = True
+                self.notifier.ready()
+                log.info("flight_ready", dry_run=self.dry_run, backend=self.config.drivers.flight_controller.backend,
+                         rate_hz=self.config.control.rate_hz)
+            self.notifier.watchdog(now)
+            # Fixed rate on absolute deadlines; after a stall, skip the missed ticks instead of bursting.
+            next_us += period_us
+            if next_us < now:
+                self.stats.counts["ticks_skipped"] += (now - next_us) // period_us + 1
+                next_us += ((now - next_us) // period_us + 1) * period_us
+
+    async def _apply(self, command) -> None:
+        if self._finished:
+            return
+        fc = self.devices.fc
+        if isinstance(command, RcFrame) and not self.dry_run:
+            await fc.send_rc(command)
+            self._released = False
+            self.stats.counts["rc_frames"] += 1
+        elif not self._released:
+            await fc.release()
+            self._released = True
+            if isinstance(command, RcFrame):
+                log.info("dry_run_not_sending", roll_us=command.roll_us, pitch_us=command.pitch_us,
+                         throttle_us=command.throttle_us, yaw_us=command.yaw_us)
+
+    def _close_latency(self, command_us: int) -> None:
+        for last_event_us, decision_us in self._pending_latency:
+            self.stats.latency.append(LatencySample(last_event_us, decision_us, command_us))
+        self._pending_latency.clear()
+
+    async def _status_task(self) -> None:
+        period_s = self.config.logging.status_period_s
+        while True:
+            await asyncio.sleep(period_s)
+            s = self.stats
+            rates = {f"{k}_per_s": round(v / period_s, 1) for k, v in sorted(s.counts.items())}
+            log.info(
+                "status",
+                mode=self.core.mode.value,
+                rates=rates,
+                queue_depth={self.batches.name: self.batches.qsize()},
+                drops=dict(DROPS),
+                pipeline_latency=_summary_us(s.pipeline_latency_us),
+                tick_lateness=_summary_us(s.tick_lateness_us),
+            )
+            s.reset_period()
+
+    async def _release(self, why: str) -> None:
+        """Hand the sticks back; no command is written afterwards."""
+        self._finished = True
+        try:
+            await self.devices.fc.release()
+            log.info("override_released", why=why)
+        except Exception:  # the link may already be gone; MSP releases by silence anyway
+            log.exception("release_failed", why=why)
+
+    async def _stop_watcher(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        await self._release("stop requested")
+        raise _Stop
+
+    async def _device(self, name: str, coro) -> None:
+        try:
+            await coro
+        except DeviceMissing:
+            raise
+        except Exception as exc:  # name the device in the log; the TaskGroup ends the flight
+            log.exception("device_task_failed", device=name, error=str(exc))
+            raise
+        raise DeviceMissing(f"{name}: its driver stopped")
+
+    async def run(self, stop: asyncio.Event | None = None) -> int:
+        """Fly until `stop` is set, SIGTERM, or an error. Returns the process exit code."""
+        stop = stop or asyncio.Event()
+        loop = asyncio.get_running_loop()
+        handled = []
+        for signum in (signal.SIGTERM, signal.SIGHUP):
+            try:
+                loop.add_signal_handler(signum, stop.set)
+                handled.append(signum)
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+                pass
+        d = self.devices
+        code = EXIT_ERROR
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._stop_watcher(stop))
+                tg.create_task(self._control_task())
+                tg.create_task(self._pipeline_task())
+                tg.create_task(self._status_task())
+                tg.create_task(self._device("camera", d.camera.run(self._on_camera)))
+                tg.create_task(self._device("rangefinder", d.rangefinder.run(self._on_range)))
+                tg.create_task(self._device("flight_controller", d.fc.run()))
+                if d.pilot is not None:
+                    tg.create_task(self._device("pilot_receiver", d.pilot.run()))
+        except* _Stop:
+            code = EXIT_OK
+        except* DeviceMissing as group:
+            code = EXIT_DEVICE_MISSING
+            for exc in group.exceptions:
+                log.error("device_missing", error=str(exc))
+        except* Exception as group:
+            code = EXIT_ERROR
+            for exc in group.exceptions:
+                log.error("flight_failed", error=repr(exc), exc_info=exc)
+        finally:
+            # Every way out passes here, cancellation and KeyboardInterrupt included.
+            await asyncio.shield(self._release("exit"))
+            self.notifier.stopping()
+            for signum in handled:
+                loop.remove_signal_handler(signum)
+        return code
+
+
+# ----- command line -------------------------------------------------------------------------------------------------
+def add_arguments(parser) -> None:
+    parser.add_argument("--config", default=None, help="config file (default: the built-in defaults)")
+    parser.add_argument("--dry-run", action="store_true", help="run everything but send no RC overrides")
+    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (bench, tests)")
+    parser.add_argument(
+        "--devices",
+        default=None,
+        metavar="MODULE:FUNCTION",
+        help="build the devices with FUNCTION(config) -> faithpilot.app.Devices instead of the real drivers "
+        "(simulated twins on the bench)",
+    )
+
+
+def load_factory(spec: str) -> Callable[[FaithpilotConfig], Devices]:
+    module_name, _, function = spec.partition(":")
+    if not module_name or not function:
+        raise ValueError(f"--devices {spec!r}: expected MODULE:FUNCTION")
+    return getattr(importlib.import_module(module_name), function)
+
+
+async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: float | None) -> int:
+    try:
+        devices = factory(config)
+    except DeviceMissing as exc:
+        log.error("device_missing", error=str(exc))
+        print(f"faithpilot run: {exc}", flush=True)
+        return EXIT_DEVICE_MISSING
+    stop = asyncio.Event()
+    if duration_s is not None:
+        asyncio.get_running_loop().call_later(duration_s, stop.set)
+    code = await FlightProcess(config, devices, dry_run=dry_run).run(stop)
+    if code == EXIT_DEVICE_MISSING:
+        print("faithpilot run: a device is missing (see the device_missing log line)", flush=True)
+    return code
+
+
+def run(args) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(exc)
+        return EXIT_CONFIG
+    configure_logging(config.logging.format, config.logging.level)
+    factory = load_factory(args.devices) if args.devices else build_devices
+    try:
+        return asyncio.run(_main(config, factory, args.dry_run, args.duration_s))
+    except KeyboardInterrupt:
+        log.info("interrupted")
+        return EXIT_INTERRUPTED

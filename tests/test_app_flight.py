@@ -1,0 +1,199 @@
+"""The flight process in-process against fake devices: engage, avoid, dry run, pilot override, release on every
+exit path, exit codes, sd_notify."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import tempfile
+
+import pytest
+
+from faithpilot.app import EXIT_DEVICE_MISSING, EXIT_ERROR, EXIT_OK, Devices, FlightProcess
+from faithpilot.config import FaithpilotConfig
+from faithpilot.control.state_machine import Mode
+from faithpilot.sdnotify import Notifier
+from test_app_fakes import FakeCamera, FakeFc, FakeRange, ScriptedPipeline
+
+PERIOD_US = 20_000
+
+
+def fly(seconds, devices=None, dry_run=False, during=None, **kw):
+    """Run the process for `seconds` (or until it ends); `during(process)` is an async script run alongside."""
+    devices = devices or Devices(FakeCamera(), FakeRange(), FakeFc(), pipeline=ScriptedPipeline())
+    process = FlightProcess(FaithpilotConfig(), devices, dry_run=dry_run, notifier=Notifier({}), **kw)
+
+    async def main():
+        stop = asyncio.Event()
+        asyncio.get_running_loop().call_later(seconds, stop.set)
+        if during is None:
+            return await process.run(stop)
+        task = asyncio.create_task(process.run(stop))
+        await during(process)
+        return await task
+
+    return asyncio.run(main()), process
+
+
+def kinds(fc):
+    return [kind for _, kind, _ in fc.record]
+
+
+def test_engages_sends_frames_and_releases_at_stop():
+    code, process = fly(0.6)
+    fc = process.devices.fc
+    assert code == EXIT_OK
+    assert kinds(fc)[0] == "release"  # MANUAL until telemetry and the first decisions arrived
+    assert "rc" in kinds(fc) and kinds(fc)[-1] == "release"
+    assert process.core.history[0].target is Mode.CRUISE
+    sent = [frame for _, kind, frame in fc.record if kind == "rc"]
+    assert {f.pitch_us for f in sent} == {1600} and {f.roll_us for f in sent} == {1500}
+    # Fixed rate: consecutive frames one control period apart on average.
+    times = [t for t, kind, _ in fc.record if kind == "rc"]
+    assert (times[-1] - times[0]) / (len(times) - 1) == pytest.approx(PERIOD_US, rel=0.1)
+
+
+def test_avoidance_rolls_right_for_avoid_duration():
+    devices = Devices(FakeCamera(), FakeRange(), FakeFc(), pipeline=ScriptedPipeline(400_000, 440_000))
+    code, process = fly(2.6, devices)
+    assert code == EXIT_OK
+    modes = [t.target for t in process.core.history]
+    assert modes[:3] == [Mode.CRUISE, Mode.AVOID, Mode.RECOVER]
+    rolls = [(t, f.roll_us) for t, kind, f in devices.fc.record if kind == "rc"]
+    rolling = [t for t, roll in rolls if roll > 1500]
+    assert {roll for _, roll in rolls if roll > 1500} == {1833}
+    duration_us = rolling[-1] - rolling[0] + PERIOD_US
+    assert duration_us == pytest.approx(1_500_000, abs=PERIOD_US * 1.5)
+
+
+def test_dry_run_never_sends():
+    code, process = fly(0.5, dry_run=True)
+    assert code == EXIT_OK
+    assert set(kinds(process.devices.fc)) == {"release"}
+    assert process.core.mode is Mode.CRUISE  # everything else runs
+
+
+def test_pilot_switch_released_within_one_tick():
+    async def during(process):
+        fc = process.devices.fc
+        await asyncio.sleep(0.4)
+        fc.set(override=False)
+        await asyncio.sleep(0.2)
+        fc.set(override=True)
+
+    code, process = fly(0.9, during=during)
+    fc = process.devices.fc
+    switched_us = fc.mode_changes[0][0]
+    after = [(t, kind) for t, kind, _ in fc.record if t >= switched_us]
+    assert after[0][1] == "release" and after[0][0] - switched_us <= PERIOD_US + 5_000
+    back_us = fc.mode_changes[1][0]
+    assert not any(kind == "rc" for t, kind, _ in fc.record if switched_us <= t < back_us)
+    assert any(kind == "rc" for t, kind, _ in fc.record if t > back_us)  # handed back
+
+
+def test_disarm_stops_sending():
+    async def during(process):
+        await asyncio.sleep(0.3)
+        process.devices.fc.set(armed=False)
+
+    _, process = fly(0.6, during=during)
+    fc = process.devices.fc
+    disarmed_us = fc.mode_changes[0][0]
+    assert not any(kind == "rc" for t, kind, _ in fc.record if t > disarmed_us + PERIOD_US + 5_000)
+
+
+def test_camera_unplug_fails_safe_and_keeps_running():
+    camera = FakeCamera()
+
+    async def during(process):
+        await asyncio.sleep(0.4)
+        camera.unplugged = True
+
+    code, process = fly(1.0, Devices(camera, FakeRange(), FakeFc(), pipeline=ScriptedPipeline()), during=during)
+    assert code == EXIT_OK
+    assert process.core.mode is Mode.FAILSAFE
+    assert "dvs_stale->descend" in process.core.last_failsafe.reasons  # (the camera's IMU went quiet with it)
+
+
+def test_rangefinder_silence_releases():
+    rangefinder = FakeRange()
+
+    async def during(process):
+        await asyncio.sleep(0.4)
+        rangefinder.silent = True
+
+    _, process = fly(1.0, Devices(FakeCamera(), rangefinder, FakeFc(), pipeline=ScriptedPipeline()), during=during)
+    assert process.core.mode is Mode.FAILSAFE
+    assert kinds(process.devices.fc)[-2:] == ["release", "release"]  # failsafe release, then the exit release
+    assert "tfmini_stale" in process.core.history[-1].cause
+
+
+def test_pipeline_errors_are_counted_not_fatal():
+    code, process = fly(0.5, Devices(FakeCamera(), FakeRange(), FakeFc(), pipeline=ScriptedPipeline(fail_every=3)))
+    assert code == EXIT_OK and process.core.mode is Mode.CRUISE
+
+
+def test_device_crash_releases_and_exits_with_error():
+    fc = FakeFc(fail_after_s=0.3)
+    code, _ = fly(2.0, Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()))
+    assert code == EXIT_ERROR
+    assert "rc" in kinds(fc) and kinds(fc)[-1] == "release"
+
+
+def test_missing_device_exit_code():
+    fc = FakeFc(missing=True)
+    code, _ = fly(2.0, Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()))
+    assert code == EXIT_DEVICE_MISSING
+    assert kinds(fc)[-1] == "release"
+
+
+def test_cancellation_releases():
+    fc = FakeFc()
+
+    async def main():
+        process = FlightProcess(FaithpilotConfig(), Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()),
+                                notifier=Notifier({}))
+        task = asyncio.create_task(process.run())
+        await asyncio.sleep(0.4)
+        task.cancel()  # what asyncio.run does on KeyboardInterrupt
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    assert "rc" in kinds(fc) and kinds(fc)[-1] == "release"
+
+
+def test_sd_notify_ready_and_watchdog():
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "notify")
+        server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        server.bind(path)
+        server.setblocking(False)
+        try:
+            notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"})
+            assert notifier.watchdog_period_us == 100_000
+            devices = Devices(FakeCamera(), FakeRange(), FakeFc(), pipeline=ScriptedPipeline())
+            process = FlightProcess(FaithpilotConfig(), devices, notifier=notifier)
+
+            async def main():
+                stop = asyncio.Event()
+                asyncio.get_running_loop().call_later(0.5, stop.set)
+                return await process.run(stop)
+
+            assert asyncio.run(main()) == EXIT_OK
+            messages = []
+            while True:
+                try:
+                    messages.append(server.recv(256).decode())
+                except BlockingIOError:
+                    break
+        finally:
+            server.close()
+    assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
+    assert 5 <= messages.count("WATCHDOG=1") <= 12  # every quarter of WatchdogSec (50 ms) over 0.5 s
+
+
+def test_notifier_without_socket_is_silent():
+    notifier = Notifier({})
+    assert not notifier.enabled and not notifier.ready() and not notifier.watchdog(0)
