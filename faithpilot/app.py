@@ -79,12 +79,15 @@ def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
     """The real devices from the config. The camera is looked for now (it is the one device whose driver would
     otherwise wait for it forever); serial ports that cannot be opened raise DeviceMissing when their task starts."""
     from faithpilot.drivers.dvs240 import Dvs240Source, default_backend, find_cameras
-    from faithpilot.drivers.tfmini import TfminiSource
 
     d = config.drivers
     backend = usb_backend or default_backend()
-    if not find_cameras(backend):
-        raise DeviceMissing(f"DVS240: no camera with VID {d.dvs.vendor_id:04x} PID {d.dvs.product_id:04x} on USB")
+    cameras = find_cameras(backend)
+    if not any(c.supported for c in cameras):
+        others = "; ".join(f"{c.product_id:04x}: {c.note}" for c in cameras)
+        raise DeviceMissing(f"DVS240: no supported camera (VID {d.dvs.vendor_id:04x}) on USB" + (f" ({others})" if others else ""))
+    from faithpilot.drivers.tfmini import TfminiSource
+
     camera = Dvs240Source(d.dvs, backend)
     rangefinder = TfminiSource(d.tfmini)
     if d.flight_controller.backend == "mavlink":

@@ -1,0 +1,80 @@
+"""`faithpilot run` as a real process: SIGTERM and Ctrl-C release the override, exit codes are distinct."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+
+
+def start(tmp_path, *args):
+    log_path = tmp_path / "fc.jsonl"
+    env = {**os.environ, "PYTHONPATH": str(TESTS), "FAITHPILOT_FAKE_FC_LOG": str(log_path)}
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.Popen([sys.executable, "-m", "faithpilot", "run", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return proc, log_path
+
+
+def records(log_path):
+    if not log_path.exists():
+        return []
+    return [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+
+
+def wait_for_frames(proc, log_path, n=10, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while sum(r["kind"] == "rc" for r in records(log_path)) < n:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            out, err = proc.communicate(timeout=5)
+            pytest.fail(f"no RC frames (exit {proc.returncode}):\n{err[-3000:]}")
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize(("signum", "exit_code"), [(signal.SIGTERM, 0), (signal.SIGINT, 130)])
+def test_signal_releases_the_override(tmp_path, signum, exit_code):
+    proc, log_path = start(tmp_path, "--devices", "test_app_fakes:make_devices")
+    try:
+        wait_for_frames(proc, log_path)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == exit_code, err[-3000:]
+    kinds = [r["kind"] for r in records(log_path)]
+    assert kinds[-1] == "release"
+    last_rc = max(i for i, k in enumerate(kinds) if k == "rc")
+    assert "release" in kinds[last_rc:]  # released after the last frame, nothing sent afterwards
+    assert "override_released" in err
+
+
+def test_missing_device_exits_3_with_a_message(tmp_path):
+    proc, _ = start(tmp_path, "--devices", "test_app_fakes:make_devices_missing")
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 3
+    assert "/dev/nonexistent" in err and "device is missing" in out
+
+
+def test_no_camera_on_this_machine_exits_3(tmp_path):
+    # The real device builder: there is no DVS240 on a CI machine.
+    proc, _ = start(tmp_path)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 3, err[-3000:]
+    assert "DVS240" in out
+
+
+def test_bad_config_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[control]\nrate_hz = 5000\n")
+    proc, _ = start(tmp_path, "--config", str(bad))
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "control.rate_hz" in out
