@@ -82,10 +82,22 @@ class FoeSettings(Section):
     seed: int | None = 5489
     #: Fall back to the vector-intersection estimate (flagged low confidence) when the FAITH area is unbounded.
     fallback_when_unbounded: bool = True
+    #: Fewer valid (finite, non-zero) vectors than this: the estimate is flagged low confidence.
+    min_vectors: int = Field(10, ge=1, le=100_000)
+    #: Vector intersections (Buczko & Willert): RANSAC pair draws. Reference: 100.
+    intersection_iterations: int = Field(100, ge=1, le=100_000)
+    #: Vector intersections: inlier distance of a flow line from the proposal, px. Reference: undefined.
+    intersection_threshold_px: float = Field(5.0, gt=0.0, le=1000.0)
+    #: Half-plane map (Clady et al.): time constant of the vote decay between calls, s. Reference: one e-fold per call.
+    halfplane_decay_s: float = Field(0.05, gt=0.0, le=100.0)
     #: Constant-velocity Kalman filter on the FOE across batches.
     kalman_enabled: bool = False
+    #: Std of the FOE's image acceleration (white), px/s^2.
     kalman_process_noise_px_per_s2: float = Field(2000.0, gt=0.0)
+    #: Std of one FOE estimate, px.
     kalman_measurement_noise_px: float = Field(10.0, gt=0.0)
+    #: A low-confidence estimate's std is kalman_measurement_noise_px times this.
+    kalman_low_confidence_factor: float = Field(5.0, ge=1.0, le=1000.0)
 
 
 class TtcSettings(Section):

@@ -1,0 +1,176 @@
+"""FAITH: focus of expansion by RANSAC over the negative half-planes of the flow vectors (paper Algorithm 1).
+
+Follows the authors' MATLAB FAITH_FOE.m as specified in faith_reference.md §3, with these deliberate changes:
+- lines have unit normals, so `tolerance` is in pixels (the reference scales it with the flow speed);
+- the `_it_center` typo of the score is fixed (x_it_center is meant);
+- an iteration whose lines are all pruned ends without a score instead of indexing an empty rule list, and no
+  iteration with a positive score gives "no estimate" instead of an undefined result;
+- the vector draw is a partial Fisher-Yates shuffle: uniform over the untried vectors like the reference's
+  re-draw loop, without its unbounded retries.
+The cumulative stop rule, the line order (boundaries first, then insertion order), the "latest rule" point prune,
+the on-line line prune and the bounding-box-centre score are the reference's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from faithpilot.jit import njit
+from faithpilot.pipeline.foe.geometry import (NO_ESTIMATE, Estimate, Vectors, feasible_region_bbox, side_of_touch,
+                                              touches_border)
+
+
+@njit
+def _grow(arr: np.ndarray) -> np.ndarray:
+    out = np.empty(arr.size * 2, dtype=arr.dtype)
+    out[: arr.size] = arr
+    return out
+
+
+@njit
+def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px, seed):
+    """Returns (ok, score, x_min, x_max, y_min, y_max) of the best iteration's hull points."""
+    n = a.size
+    np.random.seed(seed)
+    # Rules 0..n-1 are the vectors, n..n+3 the image boundaries in the reference's order: Y≥0, X≥0, Y≤H, X≤W.
+    ra = np.empty(n + 4)
+    rb = np.empty(n + 4)
+    rc = np.empty(n + 4)
+    ra[:n] = a
+    rb[:n] = b
+    rc[:n] = c
+    ra[n:] = np.array([0.0, -1.0, 0.0, 1.0])
+    rb[n:] = np.array([-1.0, 0.0, 1.0, 0.0])
+    rc[n:] = np.array([0.0, 0.0, -height_px, -width_px])
+    corners_x = np.array([0.0, 0.0, width_px, width_px])
+    corners_y = np.array([0.0, height_px, height_px, 0.0])
+
+    order = np.arange(n)  # untried vectors are order[drawn:]
+    lines = np.empty(n + 4, dtype=np.int64)
+    px = np.empty(64)
+    py = np.empty(64)
+
+    best_score = 0
+    best = (0.0, 0.0, 0.0, 0.0)
+    for _ in range(iterations):
+        n_lines = 4
+        for k in range(4):
+            lines[k] = n + k
+        n_pts = 4
+        px[:4] = corners_x
+        py[:4] = corners_y
+        drawn = 0
+        stop_cnt = 0
+        stop = False
+        pruned_empty = False
+        while not stop:
+            pick = drawn + np.random.randint(0, n - drawn)
+            k = order[pick]
+            order[pick] = order[drawn]
+            order[drawn] = k
+            drawn += 1
+            if drawn == n:
+                stop = True
+
+            # Intersect with every line that existed before this pass; count violations cumulatively.
+            illegal_cnt = 0
+            added = False
+            for o in range(n_lines):
+                h = lines[o]
+                det = ra[h] * rb[k] - rb[h] * ra[k]
+                if abs(det) <= tol_px:
+                    illegal_cnt += 1
+                    continue
+                inv_det = 1.0 / det
+                ix = (rb[h] * rc[k] - rc[h] * rb[k]) * inv_det
+                iy = (rc[h] * ra[k] - ra[h] * rc[k]) * inv_det
+                violations = 0
+                for w in range(n_lines):
+                    r = lines[w]
+                    if ra[r] * ix + rb[r] * iy + rc[r] > tol_px:
+                        violations += 1
+                illegal_cnt += violations
+                if violations == 0:
+                    if not added:
+                        lines[n_lines] = k
+                        n_lines += 1
+                        added = True
+                    if n_pts == px.size:
+                        px = _grow(px)
+                        py = _grow(py)
+                    px[n_pts] = ix
+                    py[n_pts] = iy
+                    n_pts += 1
+                # The reference's rule, kept as is: the count is cumulative over this pass's intersections.
+                if illegal_cnt == n_lines:
+                    stop_cnt += 1
+                    if stop_cnt == max_failures:
+                        stop = True
+
+            # Drop the points outside the newest surviving rule.
+            r = lines[n_lines - 1]
+            kept = 0
+            for p in range(n_pts):
+                if ra[r] * px[p] + rb[r] * py[p] + rc[r] <= tol_px:
+                    px[kept] = px[p]
+                    py[kept] = py[p]
+                    kept += 1
+            n_pts = kept
+
+            # Drop the lines (boundaries included) with no hull point on them, keeping the order of the rest.
+            kept = 0
+            for w in range(n_lines):
+                r = lines[w]
+                on_line = False
+                for p in range(n_pts):
+                    if abs(ra[r] * px[p] + rb[r] * py[p] + rc[r]) < tol_px:
+                        on_line = True
+                        break
+                if on_line:
+                    lines[kept] = r
+                    kept += 1
+            n_lines = kept
+            if n_lines == 0 or n_pts == 0:
+                pruned_empty = True
+                break
+
+        if pruned_empty:
+            continue
+        x_min = px[:n_pts].min()
+        x_max = px[:n_pts].max()
+        y_min = py[:n_pts].min()
+        y_max = py[:n_pts].max()
+        cx = 0.5 * (x_min + x_max)
+        cy = 0.5 * (y_min + y_max)
+        score = 0
+        for i in range(n):
+            if a[i] * cx + b[i] * cy + c[i] <= tol_px:
+                score += 1
+        if score > best_score:
+            best_score = score
+            best = (x_min, x_max, y_min, y_max)
+    return best_score > 0, best_score, best[0], best[1], best[2], best[3]
+
+
+def faith(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float, *, iterations: int,
+          max_failures: int, tolerance: float) -> Estimate:
+    """FAITH on validated vectors; the estimate is the centre of the best hull's bounding box.
+
+    `bounded` is False when that hull still touches the image border (Appendix II: the feasible area is open
+    there, so the course lies outside the field of view), and `side` names the border.
+    """
+    if vec.n == 0:
+        return NO_ESTIMATE
+    a, b, c = vec.a, vec.b, vec.c
+    seed = int(rng.integers(0, 2**31 - 1))
+    ok, _, x_min, x_max, y_min, y_max = _faith_kernel(a, b, c, float(width_px), float(height_px), int(iterations),
+                                                      int(max_failures), float(tolerance), seed)
+    if not ok:
+        return NO_ESTIMATE
+    x_px = 0.5 * (x_min + x_max)
+    y_px = 0.5 * (y_min + y_max)
+    # Boundedness from all vectors consistent with the estimate, not from the best hull alone: the stop rule
+    # ends an iteration after about five vectors, whose hull is open towards some border wherever the FOE is.
+    region = feasible_region_bbox(a, b, c, x_px, y_px, float(tolerance), float(width_px), float(height_px))
+    side = side_of_touch(*touches_border(*region, width_px, height_px), x_px, y_px, width_px, height_px)
+    return Estimate(x_px, y_px, side is None, side)
