@@ -90,6 +90,11 @@ class MavlinkCodec:
             return message
         return None
 
+    @property
+    def buffered(self) -> int:
+        """Bytes received but not yet consumed by a message or a drop."""
+        return len(self._buf)
+
     def _drop_byte(self, reason: str) -> None:
         del self._buf[:1]
         self._count(reason)

@@ -129,6 +129,11 @@ class MspDecoder:
             frames.append(frame)
         return frames
 
+    @property
+    def buffered(self) -> int:
+        """Bytes received but not yet consumed by a frame or a drop."""
+        return len(self._buf)
+
     def _drop(self, reason: str, n: int = 1) -> None:
         # Drop only the first byte: a real frame may start anywhere inside what looked like a header.
         del self._buf[:n]

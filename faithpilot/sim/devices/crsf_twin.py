@@ -25,7 +25,6 @@ class CrsfTwin(PtyDevice):
         self.rate_hz = rate_hz
         self.channels = channels.model_copy(update={"count": crsf.N_CHANNELS})
         self.frame = RcFrame(aux_us=(1000,) * (crsf.N_CHANNELS - 4))
-        self.silent = False
         self.link_quality_pct = 100
         self.rc_frames_sent = 0
         #: monotonic time of the last RC frame written, and the frame (latency measurements).
@@ -54,6 +53,8 @@ class CrsfTwin(PtyDevice):
 
     def send_now(self) -> None:
         """Write one RC frame at once (besides the periodic ones)."""
+        if self.silent:
+            return
         ticks = [crsf.us_to_ticks(v) for v in to_wire(self.frame, self.channels)]
         if self.write(crsf.encode_rc_channels(ticks)):
             self.rc_frames_sent += 1
@@ -67,19 +68,17 @@ class CrsfTwin(PtyDevice):
         period_s = 1.0 / self.rate_hz
         next_s = time.monotonic()
         while True:
-            if not self.silent:
-                self.send_now()
+            self.send_now()
             next_s = max(next_s + period_s, time.monotonic())
             await asyncio.sleep(next_s - time.monotonic())
 
     async def _stats_loop(self) -> None:
         while True:
-            if not self.silent:
-                self.write(crsf.encode_link_statistics(self._statistics()))
+            self.write(crsf.encode_link_statistics(self._statistics()))
             await asyncio.sleep(LINK_STATISTICS_PERIOD_S)
 
     def _loops(self) -> list:
         return [self._rc_loop(), self._stats_loop()]
 
-    def _on_bytes(self, data: bytes, t_s: float) -> None:
+    def feed(self, data: bytes) -> None:
         pass  # telemetry towards the transmitter is not modelled

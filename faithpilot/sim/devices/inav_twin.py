@@ -122,6 +122,8 @@ class PtyDevice:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task] = []
         self.bytes_in = 0
+        #: Fault: the device writes nothing (cut wire, dead receiver, FC that stopped answering).
+        self.silent = False
 
     def start(self) -> None:
         """Begin serving on the running event loop."""
@@ -138,13 +140,15 @@ class PtyDevice:
         except (BlockingIOError, OSError):
             return
         self.bytes_in += len(data)
-        self._on_bytes(data, time.monotonic())
+        self.feed(data)
 
-    def _on_bytes(self, data: bytes, t_s: float) -> None:
+    def feed(self, data: bytes) -> None:
         raise NotImplementedError
 
     def write(self, data: bytes) -> bool:
         """Write without blocking; a full pty buffer (nobody reading) is a counted drop, like a UART overrun."""
+        if self.silent:
+            return False
         try:
             written = os.write(self.master, data)
         except (BlockingIOError, OSError):
@@ -190,8 +194,10 @@ class InavTwin(PtyDevice):
         rc_channel_count: int = 16,
         system_id: int = 1,
         on_rc: Callable[[RcFrame, float], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
         name: str = "inav_twin",
     ):
+        """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` themselves."""
         if protocol not in ("msp", "mavlink"):
             raise ValueError(f"InavTwin protocol must be 'msp' or 'mavlink', got {protocol!r}")
         super().__init__(name)
@@ -207,7 +213,8 @@ class InavTwin(PtyDevice):
         self.system_id = system_id
         self.on_rc = on_rc
         self.commands: deque[ReceivedCommand] = deque(maxlen=200_000)
-        self._t0_s = time.monotonic()
+        self._clock = clock
+        self._t0_s = clock()
 
         # MSP mode: the pilot's receiver on iNav, and the override link.
         self._pilot: RcFrame | None = RcFrame(aux_us=(1000,) * (rc_channel_count - 4))
@@ -252,7 +259,7 @@ class InavTwin(PtyDevice):
 
     def t_s(self) -> float:
         """Seconds since the twin was made (its boot clock)."""
-        return time.monotonic() - self._t0_s
+        return self._clock() - self._t0_s
 
     # ----- the RX cycle -------------------------------------------------------------------------------------------
     def _box_active(self, pilot: RcFrame) -> bool:
@@ -322,6 +329,10 @@ class InavTwin(PtyDevice):
         return [self._rx_loop()] + ([self._stream_loop()] if self.protocol == "mavlink" else [])
 
     # ----- bytes in -----------------------------------------------------------------------------------------------
+    def feed(self, data: bytes) -> None:
+        """Bytes from the driver, as if they had arrived on the port now."""
+        self._on_bytes(data, self._clock())
+
     def _on_bytes(self, data: bytes, t_mono_s: float) -> None:
         if self.protocol == "msp":
             for frame in self._msp_decoder.feed(data):
