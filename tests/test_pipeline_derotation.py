@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings as hsettings
 from hypothesis import strategies as st
 
-from edges import imu_samples_for_rotation, pixel_rays, rotating_camera
+from edges import imu_samples_for_rotation, pixel_rays, rotate_vectors, rotating_camera
 from faithpilot.camera import CameraModel
 from faithpilot.pipeline.derotation import (
     STALE_GYRO_LIMIT_US,
@@ -69,11 +69,6 @@ def test_bad_window_and_dtype_raise():
         derotate(empty_flow(), [0.0, np.nan, 0.0], CAMERA)
 
 
-def _rotate(v, axis, angle):
-    c, s = np.cos(angle), np.sin(angle)
-    return v * c + np.cross(axis, v) * s + np.outer(v @ axis, axis) * (1 - c)
-
-
 @pytest.mark.parametrize("omega", [(0.7, 0, 0), (0, 0.7, 0), (0, 0, 0.7), (0.3, -0.5, 0.9)])
 def test_rotational_flow_matches_a_rendered_rotation(omega):
     # Distant points along the pixel rays; the camera turns by exp(dt [omega]x), so a point seen along r at t=0 is
@@ -85,7 +80,7 @@ def test_rotational_flow_matches_a_rendered_rotation(omega):
     dt = 1e-4
 
     def project(t):
-        p = _rotate(rays, omega / rate, -rate * t)  # R(t)^T r: rotate by minus the camera's angle
+        p = rotate_vectors(rays, omega / rate, -rate * t)  # R(t)^T r: rotate by minus the camera's angle
         return CAMERA.fx_px * p[:, 0] / p[:, 2] + CAMERA.cx_px, CAMERA.fy_px * p[:, 1] / p[:, 2] + CAMERA.cy_px
 
     (x1, y1), (x0, y0) = project(dt), project(-dt)
