@@ -32,7 +32,8 @@ log = structlog.get_logger()
 
 SOURCE = "dvs240"
 _CONTROL_TIMEOUT_MS = 1000
-_HANDOFF_BATCHES = 64
+#: events + IMU samples waiting for the loop before the oldest are dropped (~0.2 s at the sensor's peak rate)
+_HANDOFF_MAX_ITEMS = 2_000_000
 
 OnData = Callable[[np.ndarray, np.ndarray], None]
 
@@ -212,21 +213,26 @@ class _Camera:
 
 
 class _Handoff:
-    """Reader thread -> loop thread, bounded: when the loop lags, the oldest batch is dropped and counted."""
+    """Reader thread -> loop thread, bounded by pending events: when the loop lags that far behind, the oldest
+    batches are dropped and counted. What piled up between two loop wake-ups is delivered as one batch."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop, on_data: OnData):
         self._loop = loop
         self._on_data = on_data
         self._lock = threading.Lock()
         self._batches: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self._pending = 0
         self._scheduled = False
 
     def put(self, events: np.ndarray, imu: np.ndarray) -> None:
         with self._lock:
-            if len(self._batches) >= _HANDOFF_BATCHES:
-                self._batches.popleft()
-                count_drop(SOURCE, "loop_backlog")
             self._batches.append((events, imu))
+            self._pending += len(events) + len(imu)
+            while self._pending > _HANDOFF_MAX_ITEMS and len(self._batches) > 1:
+                old_events, old_imu = self._batches.popleft()
+                self._pending -= len(old_events) + len(old_imu)
+                count_drop(SOURCE, "loop_backlog_events", len(old_events))
+                count_drop(SOURCE, "loop_backlog_imu", len(old_imu))
             if self._scheduled:
                 return
             self._scheduled = True
@@ -239,9 +245,12 @@ class _Handoff:
         with self._lock:
             batches = list(self._batches)
             self._batches.clear()
+            self._pending = 0
             self._scheduled = False
-        for events, imu in batches:
-            self._on_data(events, imu)
+        if len(batches) == 1:
+            self._on_data(*batches[0])
+        elif batches:
+            self._on_data(np.concatenate([b[0] for b in batches]), np.concatenate([b[1] for b in batches]))
 
 
 class Dvs240Source:
