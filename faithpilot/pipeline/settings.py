@@ -117,7 +117,8 @@ class ClusteringSettings(Section):
     #: Flow vectors faster than mean + this many std are dropped before clustering. Reference: 2.
     magnitude_outlier_std: float = Field(2.0, gt=0.0, le=100.0)
     #: DBSCAN runs on at most this many vectors (an even stride through the batch); the rest join the cluster of
-    #: their nearest core point within eps. min_samples counts within this sample. Reference: no cap.
+    #: their nearest core point within eps; min_samples is scaled by the sample fraction (same density cut, floor 2).
+    #: Reference: no cap.
     max_points: int = Field(1000, ge=50, le=100_000)
 
 
