@@ -64,13 +64,13 @@ def test_decision_branches(name, foe_result, obs, start, expect_collision, expec
         assert d.priority is not None and d.priority["label"] == obs[0]["label"]
 
 
-def test_sequence_first_hit_then_collision_then_latched_then_reset():
+def test_sequence_first_hit_collision_reset_and_again():
     state = DecisionState()
     seq = [
         (obstacles(POLE, WALL_RIGHT), False, 0),
         (obstacles(POLE, WALL_RIGHT), True, +1),
-        # The far cluster moves to the left: the roll stays latched right while the collision lasts.
-        (obstacles(POLE, WALL_LEFT), True, +1),
+        # The far cluster is now on the left: the side is chosen afresh each batch.
+        (obstacles(POLE, WALL_LEFT), True, -1),
         (obstacles(ob(0, 100, 130, 20, 170, 9.0), WALL_LEFT), False, 0),  # TTC high: reset
         (obstacles(POLE, WALL_LEFT), False, 0),  # counting starts again
         (obstacles(POLE, WALL_LEFT), True, -1),
@@ -78,7 +78,7 @@ def test_sequence_first_hit_then_collision_then_latched_then_reset():
     for i, (obs, collision, roll) in enumerate(seq):
         d = decide(foe(), obs, state, SETTINGS)
         assert (d.collision, d.roll_direction) == (collision, roll), f"step {i}: {d.reason}"
-    assert "latched" in decide(foe(), obstacles(POLE, WALL_RIGHT), state, SETTINGS).reason
+    assert state.consecutive == 2
 
 
 def test_one_batch_suffices_when_configured():

@@ -50,8 +50,9 @@ def _validate(flow: np.ndarray, ttc_s: np.ndarray, width_px: float, height_px: f
 def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
     """int64 cluster label per flow vector, 0..K-1, or -1 (noise, excluded TTC, magnitude outlier).
 
-    DBSCAN runs on an even stride of at most settings.max_points candidates, so its cost stays bounded; every other
-    candidate takes the label of its nearest core point if that lies within eps, as a border point would.
+    DBSCAN runs on an even stride of at most settings.max_points candidates, so its cost stays bounded, with
+    min_samples scaled by the sampled fraction; every other candidate takes the label of its nearest sampled core
+    point if that lies within eps, as a border point would.
     """
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
     _validate(flow, ttc_s, width_px, height_px)
@@ -62,7 +63,9 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
     points = features(flow[idx], ttc_s[idx], settings, width_px, height_px)
     stride = -(-idx.size // settings.max_points)  # ceil: the sample has at most max_points
     sample = points[::stride]
-    db = DBSCAN(eps=settings.eps, min_samples=settings.min_samples, algorithm="ball_tree").fit(sample)
+    # A 1-in-stride sample has 1/stride of the points in each eps-ball: scale min_samples to keep the density cut.
+    min_samples = max(2, round(settings.min_samples * sample.shape[0] / idx.size))
+    db = DBSCAN(eps=settings.eps, min_samples=min_samples, algorithm="ball_tree").fit(sample)
     if stride == 1:
         labels[idx] = db.labels_
         return labels

@@ -4,7 +4,9 @@ Collision: the FOE lies inside the priority obstacle's box widened by box_margin
 on each side, and its mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch that
 fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5; "consecutive"
 here means consecutive). Roll: towards the obstacle with the highest mean TTC, by the sign of the difference of the
-box centres' x (+1 = larger image x = right), latched while the collision lasts so the command does not flip.
+box centres' x (+1 = larger image x = right), chosen afresh every batch. The reference latched the first choice; here
+the state machine commits to a manoeuvre when it enters AVOID, and a latch would also freeze a choice made before
+the far side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow).
 """
 
 from __future__ import annotations
@@ -25,8 +27,6 @@ if TYPE_CHECKING:
 class DecisionState:
     #: Batches in a row that passed the collision test.
     consecutive: int = 0
-    #: Roll chosen when the current collision was declared (0 while none or no side could be chosen).
-    latched_roll: int = 0
 
 
 @dataclass(frozen=True)
@@ -73,11 +73,10 @@ def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
 
 
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
-    """One batch's decision; updates `state` (the consecutive-hit count and the latched roll)."""
+    """One batch's decision; updates `state` (the consecutive-hit count)."""
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
         state.consecutive = 0
-        state.latched_roll = 0
         return Decision(False, 0, reason, priority)
 
     if foe is None or foe.n_vectors == 0:
@@ -101,9 +100,5 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
     hits = f"{state.consecutive} consecutive hit(s), {settings.consecutive_batches} needed"
     if state.consecutive < settings.consecutive_batches:
         return Decision(False, 0, f"{hits}: {foe_text} inside {box_text}", priority)
-    if state.latched_roll != 0:
-        side = "right" if state.latched_roll > 0 else "left"
-        return Decision(True, state.latched_roll, f"collision ({hits}), roll {side} latched: {foe_text} inside {box_text}", priority)
     roll, why = choose_roll(obstacles)
-    state.latched_roll = roll
     return Decision(True, roll, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)

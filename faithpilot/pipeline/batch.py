@@ -1,0 +1,146 @@
+"""One batch through the whole vision pipeline: noise filter -> normal flow -> derotation -> FOE -> TTC ->
+clustering -> obstacles -> decision, returning every intermediate result and the time each stage took.
+
+The state that persists between batches (per-pixel time maps, the decision counter, the FOE filter and memory,
+the RNG seed counter) lives in `PipelineState`; `run_batch` is otherwise a pure function of its inputs. It does not
+raise on an empty or degenerate batch: the stages accept empty input, and the decision then says why there is none.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import structlog
+
+from faithpilot.camera import CameraModel
+from faithpilot.config import FaithpilotConfig
+from faithpilot.pipeline.clustering import cluster
+from faithpilot.pipeline.decision import Decision, DecisionState, decide
+from faithpilot.pipeline.derotation import camera_rates_radps, derotate
+from faithpilot.pipeline.flow import FlowState, normal_flow
+from faithpilot.pipeline.foe import FoeResult, FoeTracker, HalfplaneMemory, estimate_flow
+from faithpilot.pipeline.noise import NoiseState, filter_noise
+from faithpilot.pipeline.obstacles import detect_obstacles
+from faithpilot.pipeline.ttc import time_to_contact
+
+log = structlog.get_logger()
+
+#: Stage names in order, the keys of BatchResult.stage_times_s (plus "total").
+STAGES = ("noise", "flow", "derotation", "foe", "ttc", "clustering", "obstacles", "decision")
+
+
+@dataclass
+class PipelineState:
+    camera: CameraModel
+    noise: NoiseState
+    flow: FlowState
+    decision: DecisionState
+    #: The FOE Kalman filter, when pipeline.foe.kalman_enabled.
+    foe_tracker: FoeTracker | None
+    #: The half-plane map's decayed votes (used by the "halfplanes" method only).
+    foe_memory: HalfplaneMemory
+    #: pipeline.foe.seed; batch k draws with seed base_seed + k, so a replay is reproducible. None: OS entropy.
+    base_seed: int | None
+    batches: int = 0
+
+    @classmethod
+    def create(cls, config: FaithpilotConfig) -> "PipelineState":
+        camera = CameraModel.from_settings(config.camera)
+        foe = config.pipeline.foe
+        return cls(
+            camera=camera,
+            noise=NoiseState.create(camera.width_px, camera.height_px),
+            flow=FlowState.create(camera.width_px, camera.height_px),
+            decision=DecisionState(),
+            foe_tracker=FoeTracker(foe) if foe.kalman_enabled else None,
+            foe_memory=HalfplaneMemory(),
+            base_seed=foe.seed,
+        )
+
+    def next_seed(self) -> int | None:
+        seed = None if self.base_seed is None else self.base_seed + self.batches
+        self.batches += 1
+        return seed
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    events_in: int
+    events_kept: int
+    flow: np.ndarray
+    flow_derotated: np.ndarray
+    omega_cam_radps: np.ndarray
+    foe: FoeResult
+    ttc_s: np.ndarray
+    labels: np.ndarray
+    obstacles: np.ndarray
+    decision: Decision
+    #: Seconds per stage (STAGES) and "total".
+    stage_times_s: dict[str, float]
+
+
+class _StageClock:
+    def __init__(self):
+        self.start = self.last = time.perf_counter()
+        self.times: dict[str, float] = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.times[stage] = now - self.last
+        self.last = now
+
+    def finish(self) -> dict[str, float]:
+        self.times["total"] = self.last - self.start
+        return self.times
+
+
+def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config: FaithpilotConfig) -> BatchResult:
+    """EVENT_DTYPE events of one batch and the IMU_DTYPE samples around it -> every stage's result."""
+    cfg = config.pipeline
+    camera = state.camera
+    clock = _StageClock()
+    if events.size > 1 and np.any(np.diff(events["t_us"]) < 0):
+        # The plane fit needs time order; a reordered USB read should not turn into out-of-order drops.
+        events = events[np.argsort(events["t_us"], kind="stable")]
+
+    kept = filter_noise(events, state.noise, cfg.noise)
+    clock.lap("noise")
+    flow = normal_flow(kept, state.flow, cfg.flow, camera)
+    clock.lap("flow")
+    omega_radps = np.zeros(3)
+    flow_derotated = flow
+    if cfg.derotation.enabled and events.size:
+        omega_radps = camera_rates_radps(imu, int(events["t_us"][0]), int(events["t_us"][-1]), cfg.derotation)
+        flow_derotated = derotate(flow, omega_radps, camera)
+    clock.lap("derotation")
+    foe = estimate_flow(flow_derotated, cfg.foe, state.next_seed(), camera.width_px, camera.height_px, state.foe_memory)
+    if state.foe_tracker is not None and foe.n_vectors > 0:
+        foe = state.foe_tracker.update(foe, int(flow_derotated["t_us"].max()))
+    clock.lap("foe")
+    ttc_s = time_to_contact(flow_derotated, foe.x_px, foe.y_px, cfg.ttc)
+    clock.lap("ttc")
+    labels = cluster(flow_derotated, ttc_s, cfg.clustering, camera.width_px, camera.height_px)
+    clock.lap("clustering")
+    obstacles = detect_obstacles(flow_derotated, ttc_s, labels)
+    clock.lap("obstacles")
+    was_colliding = state.decision.consecutive >= cfg.decision.consecutive_batches
+    decision = decide(foe, obstacles, state.decision, cfg.decision)
+    clock.lap("decision")
+    if decision.collision != was_colliding:
+        log.info("pipeline.collision" if decision.collision else "pipeline.clear", roll=decision.roll_direction,
+                 reason=decision.reason)
+    return BatchResult(
+        events_in=int(events.size),
+        events_kept=int(kept.size),
+        flow=flow,
+        flow_derotated=flow_derotated,
+        omega_cam_radps=omega_radps,
+        foe=foe,
+        ttc_s=ttc_s,
+        labels=labels,
+        obstacles=obstacles,
+        decision=decision,
+        stage_times_s=clock.finish(),
+    )
