@@ -52,12 +52,22 @@ class DvsSettings(Section):
 class TfminiSettings(Section):
     port: str = "/dev/ttyAMA1"
     baud: int = Field(115200, gt=0)
+    #: "tfmini" (original: no temperature, no 5A commands), "tfmini-s" or "tfmini-plus".
+    model: Literal["tfmini", "tfmini-s", "tfmini-plus"] = "tfmini-s"
     #: Frame rate to request (TFmini-S/Plus only); none leaves the sensor's setting alone, Hz.
     frame_rate_hz: int | None = Field(None, ge=1, le=1000)
     #: Frames weaker than this are rejected (datasheet: < 100 is unreliable).
     min_strength: int = Field(100, ge=0, le=65535)
     #: Distance from the lidar to the bottom of the landing gear, m (subtracted).
     mount_offset_m: float = Field(0.0, ge=-1.0, le=1.0)
+    #: Seconds between attempts to reopen the port after it vanished (USB-UART unplugged).
+    reconnect_interval_s: float = Field(1.0, gt=0.0, le=60.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.frame_rate_hz is not None and self.model == "tfmini":
+            raise ValueError("frame_rate_hz needs a TFmini-S or TFmini Plus (the original TFmini has no such command)")
+        return self
 
 
 class FlightControllerSettings(Section):
