@@ -77,7 +77,8 @@ def rotating_camera(
             xo.append(xs[hit])
             yo.append(ys[hit])
             po.append(pol)
-    return jittered_events(np.concatenate(ts), np.concatenate(xo), np.concatenate(yo), np.concatenate(po), jitter_us, seed + 1)
+    columns = [np.concatenate(c) for c in (ts, xo, yo, po)]
+    return jittered_events(*columns, jitter_us, seed + 1)
 
 
 def imu_samples_for_rotation(

@@ -35,7 +35,8 @@ def test_default_axis_map_flips_the_imu_y_axis():
 
 
 def test_rates_are_the_window_mean_in_the_optical_frame():
-    samples = imu([0, 1000, 2000, 3000, 9000], [1.0, 2.0, 3.0, 4.0, 100.0], [0.5, 0.5, 0.5, 0.5, 0.0], [0, 0, 0, 3.0, 0])
+    t_us = [0, 1000, 2000, 3000, 9000]
+    samples = imu(t_us, [1.0, 2.0, 3.0, 4.0, 100.0], [0.5, 0.5, 0.5, 0.5, 0.0], [0.0, 0.0, 0.0, 3.0, 0.0])
     # Samples at 1000..3000 fall in [1000, 3000]: mean (3, 0.5, 1) in the IMU frame; optical y = -IMU y.
     assert np.allclose(camera_rates_radps(samples, 1000, 3000, WHOLE_WINDOW), [3.0, -0.5, 1.0])
     # gyro_window_us clips the window to its last 1500 us: samples 2000 and 3000.
@@ -101,7 +102,8 @@ def test_rotation_signs():
 
 def test_derotate_by_hand():
     # At the principal point yaw rate 0.1 rad/s gives rot = (-0.1 fx, 0) = (-21.291, 0) px/s.
-    flow = make_flow([CAMERA.cx_px] * 4, [CAMERA.cy_px] * 4, [10.0, -10.0, 0.0, 0.0], [0.0, 0.0, 5.0, 0.0], t_us=[1, 2, 3, 4])
+    cx, cy = CAMERA.cx_px, CAMERA.cy_px
+    flow = make_flow([cx] * 4, [cy] * 4, [10.0, -10.0, 0.0, 0.0], [0.0, 0.0, 5.0, 0.0], t_us=[1, 2, 3, 4])
     out = derotate(flow, [0.0, 0.1, 0.0], CAMERA)
     assert out.dtype == FLOW_DTYPE and out["t_us"].tolist() == [1, 2, 3, 4]
     rot = 0.1 * CAMERA.fx_px
@@ -132,7 +134,8 @@ def test_pure_rotation_derotates_to_near_zero(omega_cam):
     assert np.median(after) < 0.02 * np.median(before)
     assert np.mean(after < 0.05 * before) > 0.9
     # The same gyro read with the IMU's y axis taken as optical y (the libcaer frame unmapped) does not cancel.
-    wrong = camera_rates_radps(samples, 0, 150_000, DerotationSettings(gyro_window_us=0, camera_from_imu=("+x", "+y", "+z")))
+    unmapped = DerotationSettings(gyro_window_us=0, camera_from_imu=("+x", "+y", "+z"))
+    wrong = camera_rates_radps(samples, 0, 150_000, unmapped)
     assert np.median(np.hypot(*[derotate(flow, wrong, CAMERA)[c] for c in ("u", "v")])) > 0.3 * np.median(before)
 
 
@@ -152,7 +155,11 @@ def test_derotate_never_raises_and_keeps_vectors(rows, omega):
 
 
 @hsettings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(-10**6, 10**6), finite, finite, finite), max_size=20), st.integers(-10**6, 10**6), st.integers(0, 10**6))
+@given(
+    st.lists(st.tuples(st.integers(-10**6, 10**6), finite, finite, finite), max_size=20),
+    st.integers(-10**6, 10**6),
+    st.integers(0, 10**6),
+)
 def test_camera_rates_never_raise(rows, t0, length):
     samples = imu(*zip(*rows)) if rows else empty_imu()
     omega = camera_rates_radps(samples, t0, t0 + length, DerotationSettings())

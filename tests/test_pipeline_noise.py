@@ -13,7 +13,8 @@ W, H = 240, 180
 
 def run(events, refractory_us=0, background_window_us=0, state=None):
     state = state or NoiseState.create(W, H)
-    return filter_noise(events, state, NoiseSettings(refractory_us=refractory_us, background_window_us=background_window_us))
+    settings = NoiseSettings(refractory_us=refractory_us, background_window_us=background_window_us)
+    return filter_noise(events, state, settings)
 
 
 def naive_filter(events, refractory_us, window_us, width=W, height=H):
@@ -84,7 +85,8 @@ def test_refractory_runs_before_background_activity():
 def test_state_carries_across_batches():
     rng = np.random.default_rng(7)
     n = 5000
-    ev = make_events(np.sort(rng.integers(0, 200_000, n)), rng.integers(0, 30, n), rng.integers(0, 30, n), rng.choice([-1, 1], n))
+    t_us = np.sort(rng.integers(0, 200_000, n))
+    ev = make_events(t_us, rng.integers(0, 30, n), rng.integers(0, 30, n), rng.choice([-1, 1], n))
     whole = run(ev, 2000, 3000)
     state = NoiseState.create(W, H)
     parts = [run(ev[i : i + 777], 2000, 3000, state) for i in range(0, n, 777)]

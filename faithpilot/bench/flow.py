@@ -39,7 +39,9 @@ def pixel_grid(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     return xs.ravel(), ys.ravel()
 
 
-def jittered_events(t_us: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray, jitter_us: float, seed: int) -> np.ndarray:
+def jittered_events(
+    t_us: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray, jitter_us: float, seed: int
+) -> np.ndarray:
     """Exact crossing times (float µs) -> time-sorted EVENT_DTYPE with Gaussian jitter of jitter_us (seeded)."""
     if jitter_us > 0:
         t_us = t_us + np.random.default_rng(seed).normal(0.0, jitter_us, t_us.shape[0])
@@ -75,7 +77,8 @@ def moving_edges(
         xo.append(xs[hit])
         yo.append(ys[hit])
         po.append(np.full(int(hit.sum()), 1 if k % 2 == 0 else -1, dtype=np.int8))
-    return jittered_events(np.concatenate(ts), np.concatenate(xo), np.concatenate(yo), np.concatenate(po), jitter_us, seed)
+    columns = [np.concatenate(c) for c in (ts, xo, yo, po)]
+    return jittered_events(*columns, jitter_us, seed)
 
 
 def median_speed_error(flow: np.ndarray, speed_px_per_s: float) -> float:
@@ -94,7 +97,9 @@ def throughput_events_per_s(events: np.ndarray, settings: FlowSettings, camera: 
     return events.shape[0] / best_s
 
 
-def accuracy_table(settings: FlowSettings, camera: CameraModel, jitter_us: float, travel_px: float) -> dict[tuple[float, float], tuple[float, float]]:
+def accuracy_table(
+    settings: FlowSettings, camera: CameraModel, jitter_us: float, travel_px: float
+) -> dict[tuple[float, float], tuple[float, float]]:
     """(speed, angle) -> (median relative speed error, fraction of events with a vector)."""
     table = {}
     for speed in SPEEDS_PX_PER_S:
@@ -127,10 +132,8 @@ def compile_check() -> tuple[float, float]:
     code = "from faithpilot.bench.flow import _first_call_s; print(_first_call_s())"
     with tempfile.TemporaryDirectory() as cache_dir:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
-        runs = [
-            float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout)
-            for _ in range(2)
-        ]
+        command = [sys.executable, "-c", code]
+        runs = [float(subprocess.run(command, env=env, check=True, capture_output=True, text=True).stdout) for _ in range(2)]
     return runs[0], runs[1]
 
 
@@ -145,7 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.duration_ms <= 0 or args.speed <= 0 or args.travel_px <= 0:
-        print("faithpilot bench flow: --repeats, --duration-ms, --speed and --travel-px must be positive", file=sys.stderr)
+        print("faithpilot bench flow: --repeats, --duration-ms, --speed, --travel-px must be positive", file=sys.stderr)
         return 2
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core, as the target is stated
@@ -158,7 +161,8 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"plane fit on {events.shape[0]} events ({args.speed:g} px/s edges, jitter {args.jitter_us:g} µs), one core")
     print(f"{'':28}{'faithpilot':>14}{'baseline':>14}{'target':>12}")
-    print(f"{'throughput, M events/s':28}{rate / 1e6:14.2f}{BASELINE_EVENTS_PER_S / 1e6:14.2f}{TARGET_EVENTS_PER_S / 1e6:>12.1f}")
+    baseline, target = BASELINE_EVENTS_PER_S / 1e6, TARGET_EVENTS_PER_S / 1e6
+    print(f"{'throughput, M events/s':28}{rate / 1e6:14.2f}{baseline:14.2f}{target:>12.1f}")
     print(f"{'median speed error, %':28}{overall * 100:14.2f}{'n/a':>14}{TARGET_MEDIAN_SPEED_ERROR * 100:>12.1f}")
     print("  (baseline: the authors' C++ dvs_of plane fit, ~1.1 M events/s on these machines; no accuracy figure)")
     print()

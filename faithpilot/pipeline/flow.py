@@ -38,7 +38,7 @@ class FlowState:
         return cls(np.full((2, width_px, height_px), NEVER_US, dtype=np.int64))
 
 
-# Running sums of a plane fit, one float64 array: n, Σx, Σy, Στ, Σxx, Σyy, Σxy, Σxτ, Σyτ, Σττ, with x, y the
+# Running sums of a plane fit in one float64 array: n, Σx, Σy, Στ, Σxx, Σyy, Σxy, Σxτ, Σyτ, Σττ, with x, y the
 # offsets from the centre event (px) and τ = -age (µs), so a point can be added or removed in O(1).
 _N, _SX, _SY, _ST, _SXX, _SYY, _SXY, _SXT, _SYT, _STT = range(10)
 
