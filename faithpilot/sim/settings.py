@@ -21,8 +21,9 @@ class EventSimSettings(Section):
     #: Hot pixels: how many fire on their own, and their Poisson rate, Hz.
     hot_pixel_count: int = Field(0, ge=0, le=10_000)
     hot_pixel_rate_hz: float = Field(50.0, ge=0.0, le=10_000.0)
-    #: Largest log-intensity change allowed between two renders before the step is refined.
-    max_log_step: float = Field(0.1, gt=0.0, le=2.0)
+    #: Largest log-intensity change allowed between two renders before the step is refined (99.9th percentile
+    #: over the pixels; 0.5 = 2.5 C keeps a hard edge of contrast 2 under ~1/4 px of motion per render).
+    max_log_step: float = Field(0.5, gt=0.0, le=2.0)
     min_render_dt_us: int = Field(200, ge=10, le=100_000)
     max_render_dt_us: int = Field(5_000, ge=100, le=100_000)
     #: Anti-aliasing: rays per pixel along each axis (2 -> 4 rays per pixel, intensities averaged).

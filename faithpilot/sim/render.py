@@ -1,0 +1,212 @@
+"""Numba ray casting of the scene's log-intensity at every raw pixel of the DVS240.
+
+Each raw pixel gets `supersample²` viewing rays spread over its area, taken through the real lens distortion
+(`CameraModel.undistort_normalised`), so straight world edges bend as on the sensor. The pixel value is the log of
+the *mean linear* intensity over its rays: a box-filter anti-alias, so an edge sweeping across a pixel changes its
+log-intensity gradually and events are not quantised to whole-pixel jumps. To keep the cost near one ray per pixel,
+only pixels on an edge (a 4-neighbour sees another surface or a log step above `edge_log`) are supersampled.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from faithpilot.camera import CameraModel
+from faithpilot.jit import njit
+from faithpilot.sim.scene import Scene
+
+_NO_HIT = 1e30
+
+
+def pixel_rays(camera: CameraModel, supersample: int) -> np.ndarray:
+    """Unit viewing rays in the camera optical frame, float64 [width*height*s², 3], pixel-major in [x, y] order
+    (pixel (x, y) owns rows (x*height + y)*s² ... +s²-1); sub-rays sit at the centres of an s×s grid in the pixel."""
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    xs, ys, ox, oy = np.meshgrid(
+        np.arange(camera.width_px, dtype=float),
+        np.arange(camera.height_px, dtype=float),
+        offsets,
+        offsets,
+        indexing="ij",
+    )
+    xn, yn = camera.undistort_normalised((xs + ox).ravel(), (ys + oy).ravel())
+    rays = np.stack([xn, yn, np.ones_like(xn)], axis=1)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+@njit
+def _hash01(i: np.int64, j: np.int64, seed: np.int64) -> float:
+    """Deterministic pseudo-random value in [0, 1) for a lattice cell (a splitmix64-style integer mix)."""
+    h = np.uint64((i * 73856093) ^ (j * 19349663) ^ (seed * 83492791)) + np.uint64(0x9E3779B97F4A7C15)
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    h = h ^ (h >> np.uint64(31))
+    return float(h >> np.uint64(11)) / 9007199254740992.0
+
+
+@njit
+def _pattern(tex: np.ndarray, row: int, s: float, t: float) -> float:
+    """Texture pattern in [-1, 1] at surface coordinates (s, t) m, for row `row` of the packed texture table."""
+    kind = int(tex[row, 0])
+    if kind == 0:
+        return 0.0
+    period, density, seed, angle = tex[row, 1], tex[row, 3], np.int64(tex[row, 4]), tex[row, 5]
+    ca, sa = math.cos(angle), math.sin(angle)
+    a = (s * ca + t * sa) / period
+    b = (-s * sa + t * ca) / period
+    if kind == 1 or kind == 2:
+        i = np.int64(math.floor(a))
+        j = np.int64(math.floor(b)) if kind == 2 else np.int64(0)
+        if _hash01(i, j, seed + 1) >= density:
+            return 0.0
+        return 1.0 if (i + j) % 2 == 0 else -1.0
+    # value noise: random lattice values (zero where culled by density), smoothstep-bilinear between them
+    i0 = np.int64(math.floor(a))
+    j0 = np.int64(math.floor(b))
+    fa = a - i0
+    fb = b - j0
+    fa = fa * fa * (3.0 - 2.0 * fa)
+    fb = fb * fb * (3.0 - 2.0 * fb)
+    acc = 0.0
+    for di in range(2):
+        for dj in range(2):
+            w = (fa if di else 1.0 - fa) * (fb if dj else 1.0 - fb)
+            if _hash01(i0 + di, j0 + dj, seed + 2) < density:
+                acc += w * (2.0 * _hash01(i0 + di, j0 + dj, seed) - 1.0)
+    return acc
+
+
+@njit
+def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky) -> float:
+    """Log-intensity seen along one world ray (origin o, unit direction d), and the index of the surface hit
+    (planes first, then cylinders; -1 for the sky)."""
+    best = _NO_HIT
+    value = log_sky
+    surface = -1
+    for k in range(pln.shape[0]):
+        nx = pln[k, 4] * pln[k, 8] - pln[k, 5] * pln[k, 7]
+        ny = pln[k, 5] * pln[k, 6] - pln[k, 3] * pln[k, 8]
+        nz = pln[k, 3] * pln[k, 7] - pln[k, 4] * pln[k, 6]
+        den = nx * dx + ny * dy + nz * dz
+        if abs(den) < 1e-12:
+            continue
+        rx, ry, rz = pln[k, 0] - ox, pln[k, 1] - oy, pln[k, 2] - oz
+        lam = (nx * rx + ny * ry + nz * rz) / den
+        if lam <= 1e-6 or lam >= best:
+            continue
+        px, py, pz = ox + lam * dx - pln[k, 0], oy + lam * dy - pln[k, 1], oz + lam * dz - pln[k, 2]
+        s = px * pln[k, 3] + py * pln[k, 4] + pz * pln[k, 5]
+        t = px * pln[k, 6] + py * pln[k, 7] + pz * pln[k, 8]
+        if s < 0.0 or s > pln[k, 9] or t < 0.0 or t > pln[k, 10]:
+            continue
+        best = lam
+        surface = k
+        value = pln[k, 11] + pln_tex[k, 2] * _pattern(pln_tex, k, s, t)
+    for k in range(cyl.shape[0]):
+        # |(o + λd - c)_xy|² = r²: the nearer root with λ > 0, inside the height range
+        fx, fy = ox - cyl[k, 0], oy - cyl[k, 1]
+        qa = dx * dx + dy * dy
+        if qa < 1e-18:
+            continue
+        qb = fx * dx + fy * dy
+        qc = fx * fx + fy * fy - cyl[k, 2] * cyl[k, 2]
+        disc = qb * qb - qa * qc
+        if disc < 0.0:
+            continue
+        root = math.sqrt(disc)
+        lam = (-qb - root) / qa
+        if lam <= 1e-6:
+            lam = (-qb + root) / qa  # inside the pole: its far wall
+        if lam <= 1e-6 or lam >= best:
+            continue
+        z = oz + lam * dz
+        if z < cyl[k, 3] or z > cyl[k, 4]:
+            continue
+        best = lam
+        surface = pln.shape[0] + k
+        ang = math.atan2(fy + lam * dy, fx + lam * dx)
+        value = cyl[k, 5] + cyl_tex[k, 2] * _pattern(cyl_tex, k, ang * cyl[k, 2], z)
+    return value, surface
+
+
+@njit
+def _world_dir(r_wc, rays_cam, k):
+    cx, cy, cz = rays_cam[k, 0], rays_cam[k, 1], rays_cam[k, 2]
+    return (
+        r_wc[0, 0] * cx + r_wc[0, 1] * cy + r_wc[0, 2] * cz,
+        r_wc[1, 0] * cx + r_wc[1, 1] * cy + r_wc[1, 2] * cz,
+        r_wc[2, 0] * cx + r_wc[2, 1] * cy + r_wc[2, 2] * cz,
+    )
+
+
+@njit
+def _render(centre_rays, sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, log_sky,
+            edge_log, out, coarse, hit):
+    """Two passes: one ray through each pixel centre, then the full sub-ray average only where a pixel differs
+    from a 4-neighbour (another surface, or a log step > edge_log): flat areas cost one ray, edges are
+    anti-aliased."""
+    ox, oy, oz = t_wc[0], t_wc[1], t_wc[2]
+    n_pix = width * height
+    for p in range(n_pix):
+        dx, dy, dz = _world_dir(r_wc, centre_rays, p)
+        coarse[p], hit[p] = _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky)
+    for x in range(width):
+        for y in range(height):
+            p = x * height + y
+            edge = False
+            for q in (p - height, p + height, p - 1, p + 1):
+                if (q == p - height and x == 0) or (q == p + height and x == width - 1):
+                    continue
+                if (q == p - 1 and y == 0) or (q == p + 1 and y == height - 1):
+                    continue
+                if hit[q] != hit[p] or abs(coarse[q] - coarse[p]) > edge_log:
+                    edge = True
+                    break
+            if not edge or n_sub == 1:
+                out[p] = coarse[p]
+                continue
+            acc = 0.0
+            for k in range(p * n_sub, (p + 1) * n_sub):
+                dx, dy, dz = _world_dir(r_wc, sub_rays, k)
+                acc += math.exp(_trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky)[0])
+            out[p] = math.log(acc / n_sub)
+
+
+class Renderer:
+    """Renders a scene through one camera; rays are computed once, each `render` call casts them from a pose."""
+
+    def __init__(self, scene: Scene, camera: CameraModel, supersample: int = 2, edge_log: float = 0.02):
+        self.scene = scene
+        self.camera = camera
+        self.supersample = supersample
+        self.edge_log = edge_log
+        self.centre_rays = pixel_rays(camera, 1)
+        self.sub_rays = pixel_rays(camera, supersample)
+        n_pix = camera.width_px * camera.height_px
+        self._coarse = np.empty(n_pix, dtype=np.float64)
+        self._hit = np.empty(n_pix, dtype=np.int64)
+        self._tables = scene.packed
+        self._log_sky = math.log(scene.sky_brightness)
+
+    def render(self, position_m: np.ndarray, r_world_from_camera: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Log-intensity float64 [width, height] of every raw pixel, camera at `position_m` (world, m) with
+        orientation `r_world_from_camera` (3x3, optical frame -> world)."""
+        position_m = np.ascontiguousarray(position_m, dtype=np.float64)
+        r_wc = np.ascontiguousarray(r_world_from_camera, dtype=np.float64)
+        if position_m.shape != (3,) or r_wc.shape != (3, 3):
+            raise ValueError(f"pose needs position (3,) and rotation (3, 3), got {position_m.shape}, {r_wc.shape}")
+        if not (np.all(np.isfinite(position_m)) and np.all(np.isfinite(r_wc))):
+            raise ValueError("pose contains NaN or inf")
+        if np.abs(r_wc @ r_wc.T - np.eye(3)).max() > 1e-6:
+            raise ValueError("r_world_from_camera is not a rotation matrix")
+        w, h = self.camera.width_px, self.camera.height_px
+        if out is None:
+            out = np.empty(w * h, dtype=np.float64)
+        cyl, cyl_tex, pln, pln_tex = self._tables
+        _render(self.centre_rays, self.sub_rays, self.supersample**2, w, h, r_wc, position_m, cyl, cyl_tex, pln,
+                pln_tex, self._log_sky, self.edge_log, out, self._coarse, self._hit)
+        return out.reshape(w, h)
