@@ -67,6 +67,12 @@ class RxTimer:
         self._valid_since_s = 0.0
         self._failsafe = True
 
+    def assume_ok(self, t_s: float) -> None:
+        """As if frames had been arriving for long, the last one at `t_s` (a receiver linked before boot)."""
+        self._last_s = t_s
+        self._valid_since_s = t_s - self.recovery_s
+        self._failsafe = False
+
     def frame(self, t_s: float) -> None:
         self.state(t_s)  # settle a failsafe that happened during the gap before this frame
         if self._last_s is None or t_s - self._last_s >= self.lost_after_s:
@@ -219,6 +225,7 @@ class InavTwin(PtyDevice):
         # MSP mode: the pilot's receiver on iNav, and the override link.
         self._pilot: RcFrame | None = RcFrame(aux_us=(1000,) * (rc_channel_count - 4))
         self._pilot_timer = main_rx_timer(0.1, failsafe_delay, failsafe_recovery_delay)
+        self._pilot_timer.assume_ok(0.0)
         self._override_timer = msp_override_timer(failsafe_delay, failsafe_recovery_delay)
         arm_index = channels.arm_channel - 1
         self._override_us = [1500, 1500, 1500, RX_MIN_US] + [1500] * (rc_channel_count - 4)
@@ -233,7 +240,7 @@ class InavTwin(PtyDevice):
 
         self._held: RcFrame = RcFrame(aux_us=(1500,) * (rc_channel_count - 4))
         self.flying: RcFrame = self._held
-        self.failsafe = True
+        self.failsafe = protocol == "mavlink"  # MAVLink: no receiver frames yet; MSP: the pilot's radio is linked
         self.override_active = False
         self._armed_setting: bool | None = None
         self.armed = False

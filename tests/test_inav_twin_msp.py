@@ -1,0 +1,149 @@
+"""MspLink over a real pty (pyserial) against the iNav twin: override gating, hand-back, telemetry, faults."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+
+from faithpilot.drivers import msp_codec as msp
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.inav_msp import MspLink
+from faithpilot.drivers.settings import ChannelSettings, FlightControllerSettings
+from faithpilot.queues import DROPS
+from faithpilot.sim.devices.inav_twin import InavTwin
+
+import pytest
+
+CH = ChannelSettings()
+BOX_OFF = RcFrame(throttle_us=1100, aux_us=(1000, 1000) + (1000,) * 10)
+BOX_ON = RcFrame(throttle_us=1100, aux_us=(1000, 2000) + (1000,) * 10)
+
+
+async def wait_until(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        await asyncio.sleep(step_s)
+    return predicate()
+
+
+@contextlib.asynccontextmanager
+async def running(twin: InavTwin, link):
+    twin.start()
+    task = asyncio.create_task(link.run())
+    try:
+        yield
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        twin.close()
+
+
+def _msp_link(twin: InavTwin, **overrides) -> MspLink:
+    return MspLink(FlightControllerSettings(port=twin.path, **overrides), CH)
+
+
+def test_override_applies_only_with_box_active_and_is_handed_back_after_release():
+    ours = RcFrame(roll_us=1650, throttle_us=1420)
+
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_OFF)
+        link = _msp_link(twin)
+        async with running(twin, link):
+            await link.send_rc(ours)
+            assert await wait_until(lambda: link.telemetry is not None, 2.0)
+            await asyncio.sleep(1.0)
+            assert link.telemetry.override_mode_active is False
+            assert twin.flying.throttle_us == 1100 and link.telemetry.rc.throttle_us == 1100
+            twin.set_pilot(BOX_ON)
+            # Re-engagement takes 0.7 s of frames; iNav then flies our values and MSP_RC reports them.
+            assert await wait_until(lambda: twin.flying.throttle_us == 1420, 2.0)
+            assert await wait_until(lambda: link.telemetry.rc.throttle_us == 1420, 1.0)
+            assert link.telemetry.override_mode_active is True and twin.flying.roll_us == 1650
+            sent = [c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC]
+            gaps = [b.t_s - a.t_s for a, b in zip(sent, sent[1:])]
+            assert max(gaps) < 0.2  # never long enough for iNav to call the override link lost
+            await link.release()
+            released_at = time.monotonic()
+            await asyncio.sleep(0.5)
+            assert twin.flying.throttle_us == 1420  # iNav holds the last values ...
+            assert await wait_until(lambda: twin.flying.throttle_us == 1100, 1.5)  # ... then hands back
+            handed_back_s = time.monotonic() - released_at
+            n_sent = len([c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC])
+            await asyncio.sleep(0.1)
+            assert len([c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC]) == n_sent  # silent
+            return handed_back_s
+
+    handed_back_s = asyncio.run(main())
+    assert 0.8 < handed_back_s < 1.3  # ~0.9 s
+
+
+def test_telemetry_armed_attitude_rates_rc():
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_ON)
+        twin.set_armed(True)
+        twin.set_attitude(math.radians(-12.5), math.radians(8.0), math.radians(270.0))
+        twin.set_rates(math.radians(30.0), math.radians(-45.0), math.radians(10.0))
+        link = _msp_link(twin, telemetry_rate_hz=25.0)
+        async with running(twin, link):
+            assert await wait_until(lambda: link.telemetry is not None and link.telemetry.rc is not None
+                                    and not math.isnan(link.telemetry.p_radps), 2.0)
+            assert link.link_ok and link.override_box_present
+            return link.telemetry
+
+    tel = asyncio.run(main())
+    assert tel.armed and tel.override_mode_active and not tel.failsafe
+    assert math.degrees(tel.roll_rad) == pytest.approx(-12.5)
+    assert math.degrees(tel.pitch_rad) == pytest.approx(8.0)  # MSP's flipped pitch is turned back
+    assert math.degrees(tel.yaw_rad) == pytest.approx(270.0)
+    assert [round(math.degrees(w)) for w in (tel.p_radps, tel.q_radps, tel.r_radps)] == [30, -45, 10]
+    assert tel.rc == BOX_ON.with_flight(aux_us=BOX_ON.aux_us)
+
+
+def test_firmware_without_override_box_is_reported():
+    async def main():
+        twin = InavTwin("msp", has_override_box=False)
+        twin.set_pilot(BOX_ON)
+        link = _msp_link(twin)
+        async with running(twin, link):
+            assert await wait_until(lambda: link.telemetry is not None, 2.0)
+            return link.override_box_present, link.telemetry.override_mode_active
+
+    assert asyncio.run(main()) == (False, False)
+
+
+def test_garbage_and_silence_from_the_fc():
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_ON)
+        link = _msp_link(twin, link_timeout_ms=200)
+        async with running(twin, link):
+            assert await wait_until(lambda: link.link_ok, 2.0)
+            before = DROPS["inav_msp.bad_checksum"] + DROPS["inav_msp.bad_crc"] + DROPS["inav_msp.bad_header"]
+            for _ in range(20):
+                twin.write(b"$M>\x02\x69\x00\x00\x00$X>junk\x00" + bytes(range(0, 256, 7)))
+                await asyncio.sleep(0.01)
+            polls = len(twin.commands)
+            await asyncio.sleep(0.3)
+            assert link.link_ok and len(twin.commands) > polls  # still polling, still answered
+            after = DROPS["inav_msp.bad_checksum"] + DROPS["inav_msp.bad_crc"] + DROPS["inav_msp.bad_header"]
+            assert after > before
+            twin.silent = True
+            assert await wait_until(lambda: not link.link_ok, 1.0)
+            twin.silent = False
+            assert await wait_until(lambda: link.link_ok, 1.0)
+
+    asyncio.run(main())
+
+
+def test_arm_channel_in_the_mask_is_refused():
+    with pytest.raises(ValueError, match="arm channel 5"):
+        MspLink(FlightControllerSettings(msp_override_mask=0b11111), CH)
+    with pytest.raises(ValueError, match="beyond the 8"):
+        MspLink(FlightControllerSettings(msp_override_mask=1 << 9), CH)
