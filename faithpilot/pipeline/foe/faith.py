@@ -6,7 +6,9 @@ Follows the authors' MATLAB FAITH_FOE.m as specified in faith_reference.md §3, 
 - an iteration whose lines are all pruned ends without a score instead of indexing an empty rule list, and no
   iteration with a positive score gives "no estimate" instead of an undefined result;
 - the vector draw is a partial Fisher-Yates shuffle: uniform over the untried vectors like the reference's
-  re-draw loop, without its unbounded retries.
+  re-draw loop, without its unbounded retries; the generator is a splitmix64 stream owned by the call (no global
+  RNG state shared between threads, and a Python twin can replay it exactly);
+- `bounded` is judged on the feasible region of all vectors consistent with the estimate (see `faith`).
 The cumulative stop rule, the line order (boundaries first, then insertion order), the "latest rule" point prune,
 the on-line line prune and the bounding-box-centre score are the reference's.
 """
@@ -28,10 +30,20 @@ def _grow(arr: np.ndarray) -> np.ndarray:
 
 
 @njit
+def splitmix64(state: np.ndarray) -> np.uint64:
+    """Next output of the splitmix64 generator whose 64-bit state is state[0] (advanced in place)."""
+    z = state[0] + np.uint64(0x9E3779B97F4A7C15)
+    state[0] = z
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit
 def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px, seed):
     """Returns (ok, score, x_min, x_max, y_min, y_max) of the best iteration's hull points."""
     n = a.size
-    np.random.seed(seed)
+    state = np.array([seed], dtype=np.uint64)
     # Rules 0..n-1 are the vectors, n..n+3 the image boundaries in the reference's order: Y≥0, X≥0, Y≤H, X≤W.
     ra = np.empty(n + 4)
     rb = np.empty(n + 4)
@@ -64,7 +76,7 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
         stop = False
         pruned_empty = False
         while not stop:
-            pick = drawn + np.random.randint(0, n - drawn)
+            pick = drawn + np.int64(splitmix64(state) % np.uint64(n - drawn))
             k = order[pick]
             order[pick] = order[drawn]
             order[drawn] = k
