@@ -147,7 +147,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="config file (default: built-in defaults)")
     parser.add_argument("--events", type=int, default=20_000, help="events per batch to aim for (default 20000)")
     parser.add_argument("--batch-ms", type=float, default=10.0, help="batch length, ms (default 10)")
-    parser.add_argument("--warmup", type=int, default=30, help="batches run before timing (default 30)")
+    parser.add_argument("--warmup", type=int, default=10, help="batches run before timing (default 10)")
     parser.add_argument("--batches", type=int, default=20, help="timed batches (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="timestamp jitter seed (default 0)")
 
@@ -158,18 +158,22 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     camera = CameraModel.from_settings(config.camera)
     batch_us = int(round(args.batch_ms * 1000))
-    # Faster, closer scene than the test's so that one batch carries ~args.events events; the event rate goes as
-    # 1 / cell size, so one probe batch sets the cell.
-    scene = ApproachScene(speed_mps=4.0, pole_depth_m=2.5, wall_left_depth_m=4.0, wall_right_depth_m=6.0, cell_px=4.0)
-    n_probe = approach_events(camera, scene, 0, batch_us).size
-    scene = replace(scene, cell_px=max(1.5, scene.cell_px * n_probe / max(args.events, 1)))
+    # A faster, closer scene than the test's, so that one batch carries up to ~args.events events. Each pixel's event
+    # rate is proportional to the speed (fixed depths and cell size), so one probe of the last batch sets the speed;
+    # it is capped so that the camera stays short of the pole. Finer checkers would add events but starve the plane
+    # fit (a 5x5 patch then straddles checker corners), so the cell stays at 6 px.
     n_total = args.warmup + args.batches
-    events = approach_events(camera, scene, 0, n_total * batch_us, jitter_us=20.0, seed=args.seed)
-    imu = still_imu(0, n_total * batch_us)
+    end_us = n_total * batch_us
+    scene = ApproachScene(speed_mps=3.0, pole_depth_m=3.0, wall_left_depth_m=4.0, wall_right_depth_m=6.0, cell_px=6.0)
+    n_probe = approach_events(camera, scene, end_us - batch_us, end_us).size
+    max_speed_mps = 0.8 * scene.pole_depth_m / (end_us * 1e-6)
+    scene = replace(scene, speed_mps=min(max_speed_mps, scene.speed_mps * args.events / max(n_probe, 1)))
+    events = approach_events(camera, scene, 0, end_us, jitter_us=20.0, seed=args.seed)
+    imu = still_imu(0, end_us)
 
     state = PipelineState.create(config)
     rows, sizes = [], []
-    for i, (t, batch) in enumerate(batches(events, 0, n_total * batch_us, batch_us)):
+    for i, (t, batch) in enumerate(batches(events, 0, end_us, batch_us)):
         result = run_batch(batch, imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)], state, config)
         if i >= args.warmup:
             rows.append(result.stage_times_s)
@@ -177,7 +181,8 @@ def run(args: argparse.Namespace) -> int:
                           result.obstacles.size))
     sizes = np.array(sizes)
     print(f"faithpilot bench batch: {args.batches} timed {args.batch_ms:g} ms batches after {args.warmup} warm-up, "
-          f"one core, checker cell {scene.cell_px:.2f} px")
+          f"one core; scene: {scene.speed_mps:.1f} m/s, pole at {scene.pole_depth_m:g} m, wall at "
+          f"{scene.wall_left_depth_m:g} m (left) / {scene.wall_right_depth_m:g} m (right), {scene.cell_px:g} px checker")
     print(f"per batch (median): events {np.median(sizes[:, 0]):.0f}, kept {np.median(sizes[:, 1]):.0f}, "
           f"flow vectors {np.median(sizes[:, 2]):.0f}, clustered {np.median(sizes[:, 3]):.0f}, "
           f"obstacles {np.median(sizes[:, 4]):.0f}")
