@@ -132,18 +132,34 @@ class LatencySample:
 
 @dataclass
 class FlightStats:
+    """Counters and timings: per status period (reset after each status line) and, for benchmarks, the whole run."""
+
+    #: Keep every latency sample and tick time of the run (benchmarks), not only the last period's.
+    keep_all: bool = False
+    start_us: int = 0
     counts: Counter = field(default_factory=Counter)
+    totals: Counter = field(default_factory=Counter)
     pipeline_latency_us: list[int] = field(default_factory=list)
     tick_lateness_us: list[int] = field(default_factory=list)
-    #: Every latency sample of the run when `keep_latency` is set (the latency benchmark), else the last period's.
     latency: list[LatencySample] = field(default_factory=list)
-    keep_latency: bool = False
+    #: (scheduled tick time, lateness) µs of every tick, with keep_all.
+    tick_log: list[tuple[int, int]] = field(default_factory=list)
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counts[key] += n
+        self.totals[key] += n
+
+    def tick(self, scheduled_us: int, now_us: int) -> None:
+        self.count("ticks")
+        self.tick_lateness_us.append(now_us - scheduled_us)
+        if self.keep_all:
+            self.tick_log.append((scheduled_us, now_us - scheduled_us))
 
     def reset_period(self) -> None:
         self.counts.clear()
         self.pipeline_latency_us.clear()
         self.tick_lateness_us.clear()
-        if not self.keep_latency:
+        if not self.keep_all:
             self.latency.clear()
 
 
@@ -191,16 +207,16 @@ class FlightProcess:
         now = self.clock.now_us()
         if len(events):
             self.core.observe_dvs(now)
-            self.stats.counts["events"] += len(events)
+            self.stats.count("events", len(events))
         if len(imu):
             self.core.observe_imu(now)
-            self.stats.counts["imu"] += len(imu)
+            self.stats.count("imu", len(imu))
         for batch in self.batcher.push(events, imu, now):
             self.batches.offer(batch)
 
     def _on_range(self, distance_m: float | None, strength: int) -> None:
         self.core.observe_range(self.clock.now_us(), distance_m)
-        self.stats.counts["ranges"] += 1
+        self.stats.count("ranges")
 
     # ----- tasks ------------------------------------------------------------------------------------------------
     async def _pipeline_task(self) -> None:
@@ -220,7 +236,7 @@ class FlightProcess:
                     continue
                 now = self.clock.now_us()
                 self.core.observe_decision(now, result.decision)
-                self.stats.counts["batches"] += 1
+                self.stats.count("batches")
                 self.stats.pipeline_latency_us.append(now - batch.last_event_host_us)
                 self._pending_latency.append((batch.last_event_host_us, now))
 
@@ -230,11 +246,12 @@ class FlightProcess:
         last_tel = None
         last_pilot_t = None
         next_us = self.clock.now_us()
+        self.stats.start_us = next_us
         ready = False
         while True:
             await self.clock.sleep_until_us(next_us)
             now = self.clock.now_us()
-            self.stats.tick_lateness_us.append(now - next_us)
+            self.stats.tick(next_us, now)
             tel = fc.telemetry
             if tel is not None and tel is not last_tel:
                 self.core.observe_telemetry(tel)
@@ -245,7 +262,6 @@ class FlightProcess:
             command = self.core.tick(now)
             await self._apply(command)
             self._close_latency(self.clock.now_us())
-            self.stats.counts["ticks"] += 1
             if not ready:
                 ready = True
                 self.notifier.ready()
@@ -255,7 +271,7 @@ class FlightProcess:
             # Fixed rate on absolute deadlines; after a stall, skip the missed ticks instead of bursting.
             next_us += period_us
             if next_us < now:
-                self.stats.counts["ticks_skipped"] += (now - next_us) // period_us + 1
+                self.stats.count("ticks_skipped", (now - next_us) // period_us + 1)
                 next_us += ((now - next_us) // period_us + 1) * period_us
 
     async def _apply(self, command) -> None:
@@ -265,7 +281,7 @@ class FlightProcess:
         if isinstance(command, RcFrame) and not self.dry_run:
             await fc.send_rc(command)
             self._released = False
-            self.stats.counts["rc_frames"] += 1
+            self.stats.count("rc_frames")
         elif not self._released:
             await fc.release()
             self._released = True

@@ -1,0 +1,233 @@
+"""`faithpilot bench latency`: the flight process against its simulated devices, timed.
+
+`TwinRig` assembles the devices as twins: the DVS240 on the fake pyusb backend fed live by a feeder thread (events
+released as the device clock passes them), the iNav twin speaking MSP on a pseudo-terminal with the real MspLink,
+and a TFMini (its twin on a pty when that driver is installed, else an in-process range). The end-to-end tests use
+the same rig.
+
+Measured: from the host receiving a batch's last event to the next RC frame arriving at the simulated iNav (the
+frame that carries the decision of that batch at the latest), p50/p99, under a ~1 M events/s stream; and the control
+tick lateness (actual minus scheduled tick time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from faithpilot.app import Devices, FlightProcess, FlightStats
+from faithpilot.config import FaithpilotConfig
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.sdnotify import Notifier
+from faithpilot.queues import DROPS
+from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
+
+MSP_SET_RAW_RC = 200
+
+
+def encode_chunks(encoder, events: np.ndarray, imu: np.ndarray, chunk_us: int = 1000) -> list[bytes]:
+    """FX3 words of the stream, one bytes object per `chunk_us` of device time, encoded up front: the camera's own
+    encoder then costs the flight process nothing while it is measured."""
+    if events.dtype != EVENT_DTYPE or imu.dtype != IMU_DTYPE:
+        raise TypeError("encode_chunks needs EVENT_DTYPE events and IMU_DTYPE samples")
+    end_us = int(max(events["t_us"][-1] if len(events) else 0, imu["t_us"][-1] if len(imu) else 0)) + 1
+    edges = np.arange(0, end_us + chunk_us, chunk_us)
+    ev_cut = np.searchsorted(events["t_us"], edges)
+    imu_cut = np.searchsorted(imu["t_us"], edges)
+    return [encoder.encode(events[ev_cut[k]:ev_cut[k + 1]], imu[imu_cut[k]:imu_cut[k + 1]]) for k in range(len(edges) - 1)]
+
+
+class EventFeeder(threading.Thread):
+    """Releases pre-encoded chunks into the fake camera as real time passes (chunk k once k·chunk_us has elapsed)."""
+
+    def __init__(self, camera, chunks: list[bytes], chunk_us: int = 1000):
+        super().__init__(name="event-feeder", daemon=True)
+        self.camera, self.chunks, self.chunk_us = camera, chunks, chunk_us
+        self.stop_event = threading.Event()
+        #: Fault: the camera goes quiet (chunks due meanwhile are skipped, as a blind sensor would).
+        self.paused = False
+
+    def run(self) -> None:
+        started_s = time.monotonic()
+        sent = 0
+        while sent < len(self.chunks) and not self.stop_event.wait(self.chunk_us * 1e-6):
+            due = min(int((time.monotonic() - started_s) * 1e6) // self.chunk_us + 1, len(self.chunks))
+            if not self.paused:
+                data = b"".join(self.chunks[sent:due])
+                if data:
+                    self.camera.push_bytes(data)
+            sent = due
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+
+class InProcessRange:
+    """A TFMini stand-in (used until the TFMini twin exists): `height_m` at 100 Hz, `silent` stops it."""
+
+    def __init__(self, height_m: float = 1.0, rate_hz: float = 100.0):
+        self.height_m, self.rate_hz, self.silent = height_m, rate_hz, False
+
+    async def run(self, on_range) -> None:
+        while True:
+            await asyncio.sleep(1.0 / self.rate_hz)
+            if not self.silent:
+                on_range(self.height_m, 1000)
+
+
+def pilot_frame(config: FaithpilotConfig, override_on: bool = True, armed: bool = True, throttle_us: int = 1450) -> RcFrame:
+    """The pilot's sticks and switches: arm channel and the MSP RC OVERRIDE box switch (high = on)."""
+    ch = config.drivers.channels
+    aux = [1000] * (ch.count - 4)
+    aux[ch.arm_channel - 5] = 1800 if armed else 1000
+    aux[ch.override_switch_channel - 5] = 1800 if override_on else 1000
+    return RcFrame(throttle_us=throttle_us, aux_us=tuple(aux))
+
+
+@dataclass
+class TwinRig:
+    """The simulated devices and the config that points the flight process at them. Build it inside a running loop."""
+
+    config: FaithpilotConfig
+    camera_backend: object
+    feeder: EventFeeder
+    inav: object
+    rangefinder: object
+    devices: Devices
+
+    @classmethod
+    def create(cls, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None) -> "TwinRig":
+        from faithpilot.drivers.dvs240 import Dvs240Source
+        from faithpilot.drivers.inav_msp import MspLink
+        from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
+        from faithpilot.sim.devices.inav_twin import InavTwin
+
+        ch = config.drivers.channels
+        inav = InavTwin("msp", channels=ch, msp_override_channels=config.drivers.flight_controller.msp_override_mask,
+                        box_channel=ch.override_switch_channel)
+        inav.set_pilot(pilot_frame(config))
+        inav.start()
+        fc_settings = config.drivers.flight_controller.model_copy(update={"port": inav.path})
+        config = config.model_copy(update={"drivers": config.drivers.model_copy(update={"flight_controller": fc_settings})})
+        backend = FakeDvs240Backend()
+        feeder = EventFeeder(backend, encode_chunks(backend.encoder, events, imu))
+        rangefinder = InProcessRange()
+        devices = Devices(Dvs240Source(config.drivers.dvs, backend), rangefinder, MspLink(fc_settings, ch), pipeline=pipeline)
+        return cls(config, backend, feeder, inav, rangefinder, devices)
+
+    def rc_commands(self) -> list[tuple[float, tuple[int, ...]]]:
+        """(monotonic s, wire channels) of every MSP_SET_RAW_RC the simulated iNav received."""
+        return [(c.t_s, _u16_le(c.message.payload)) for c in list(self.inav.commands) if c.name == MSP_SET_RAW_RC]
+
+    def close(self) -> None:
+        self.feeder.stop()
+        self.inav.close()
+
+
+def _u16_le(payload: bytes) -> tuple[int, ...]:
+    return tuple(int.from_bytes(payload[i:i + 2], "little") for i in range(0, len(payload) - 1, 2))
+
+
+async def fly_rig(rig: TwinRig, seconds: float, during=None, stats: FlightStats | None = None, dry_run: bool = False):
+    """Run the flight process on the rig for `seconds`; `during(process)` runs alongside. Returns (code, process)."""
+    process = FlightProcess(rig.config, rig.devices, dry_run=dry_run, notifier=Notifier({}), stats=stats)
+    stop = asyncio.Event()
+    asyncio.get_running_loop().call_later(seconds, stop.set)
+    rig.feeder.start()
+    task = asyncio.create_task(process.run(stop))
+    if during is not None:
+        await during(process)
+    return await task, process
+
+
+# ----- the benchmark ------------------------------------------------------------------------------------------------
+def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """~`rate_eps` events/s: the pole approach of `bench batch` plus uniform background events to reach the rate."""
+    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.camera import CameraModel
+
+    camera = CameraModel.from_settings(config.camera)
+    end_us = int(duration_s * 1e6)
+    scene = ApproachScene(speed_mps=2.0, pole_x_m=(-0.3, 0.1), pole_depth_m=2.0 * duration_s + 2.0,
+                          wall_left_depth_m=2.0 * duration_s + 6.0, wall_right_depth_m=2.0 * duration_s + 12.0)
+    structured = approach_events(camera, scene, 0, end_us, jitter_us=20.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    n_noise = max(int(rate_eps * duration_s) - len(structured), 0)
+    noise = np.zeros(n_noise, dtype=EVENT_DTYPE)
+    noise["t_us"] = rng.integers(0, end_us, n_noise)
+    noise["x"] = rng.integers(0, camera.width_px, n_noise)
+    noise["y"] = rng.integers(0, camera.height_px, n_noise)
+    noise["p"] = rng.choice(np.array([-1, 1], dtype=np.int8), n_noise)
+    events = np.concatenate([structured, noise])
+    events = events[np.argsort(events["t_us"], kind="stable")]
+    return events, still_imu(0, end_us)
+
+
+def percentiles_ms(values_us) -> tuple[float, float, float]:
+    a = np.asarray(values_us, dtype=float) / 1000.0
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=10.0, help="measured flight time (after warm-up), s")
+    parser.add_argument("--rate", type=float, default=1e6, help="event rate of the stream, events/s")
+    parser.add_argument("--warmup-s", type=float, default=3.0, help="discarded start (numba load, engaging), s")
+
+
+def run(args) -> int:
+    from faithpilot.logs import configure_logging
+
+    configure_logging("console", "warning")
+    config = FaithpilotConfig()
+    period_us = 1e6 / config.control.rate_hz
+    total_s = args.warmup_s + args.seconds
+    print(f"generating and encoding {total_s:g} s of a {args.rate / 1e6:.2f} M events/s stream ...", flush=True)
+    events, imu = dense_stream(config, args.rate, total_s + 0.5)
+
+    async def main():
+        rig = TwinRig.create(config, events, imu)
+        stats = FlightStats(keep_all=True)
+        try:
+            code, process = await fly_rig(rig, total_s, stats=stats)
+        finally:
+            rig.close()
+        return code, process, rig
+
+    code, process, rig = asyncio.run(main())
+    stats = process.stats
+    t_start_us = stats.start_us + args.warmup_s * 1e6
+    arrivals = np.array([t for t, _ in rig.rc_commands()]) * 1e6
+    latencies, pipeline_us = [], []
+    for sample in stats.latency:
+        if sample.last_event_host_us < t_start_us:
+            continue
+        k = np.searchsorted(arrivals, sample.command_us)
+        if k < len(arrivals):
+            latencies.append(arrivals[k] - sample.last_event_host_us)
+            pipeline_us.append(sample.decision_us - sample.last_event_host_us)
+    lateness = [v for t, v in stats.tick_log if t >= t_start_us]
+    events_in = stats.totals["events"]
+    print(f"\nflight process on the twins: exit {code}, mode at end {process.core.mode.value}, "
+          f"{events_in / total_s / 1e6:.2f} M events/s delivered, "
+          f"batches dropped {DROPS.get('pipeline_batches', 0)}")
+    if not latencies:
+        print("no batches measured: the pipeline produced no decisions")
+        return 1
+    rows = [
+        ("last event -> decision (pipeline)", *percentiles_ms(pipeline_us)),
+        ("last event -> RC frame at sim iNav", *percentiles_ms(latencies)),
+        ("control tick lateness", *percentiles_ms(lateness)),
+    ]
+    print(f"\n{'measure':<38}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}")
+    for name, p50, p99, mx in rows:
+        print(f"{name:<38}{p50:>9.2f}{p99:>9.2f}{mx:>9.2f}")
+    print(f"\nbaseline: one control period is {period_us / 1000:.1f} ms (rate_hz = {config.control.rate_hz:g}), "
+          f"so a decision waits up to one period for its frame; batch_ms = {config.pipeline.batch_ms:g}. "
+          f"The authors' ROS node published at 5 Hz (200 ms); iNav drops an MSP override after 200 ms without frames.")
+    print(f"{len(latencies)} batches measured over {args.seconds:g} s")
+    return 0
