@@ -60,8 +60,9 @@ def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
     """Roll towards the obstacle with the highest mean TTC, relative to the priority one (obstacles[0])."""
     others = obstacles[1:][np.isfinite(obstacles["mean_ttc_s"][1:])]
     if others.size == 0:
-        # With a single cluster there is no measured free side. Rolling away from the box centre relative to the
-        # image centre would guess that the unseen side is free; we do not guess, the caller must stop or climb.
+        # A single cluster measures no free side. Rolling away from the box centre's side of the image centre (or
+        # towards the box edge nearest the FOE) would assume that the unseen side is free: not justified here, so
+        # the collision stands with roll 0 and the manoeuvre is left to the state machine.
         return 0, "one cluster: cannot choose a side"
     safest = others[int(np.argmax(others["mean_ttc_s"]))]
     offset_px = _centre_x_px(safest) - _centre_x_px(obstacles[0])
