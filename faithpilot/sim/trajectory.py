@@ -186,8 +186,13 @@ def course_error_deg(foe_x_px, foe_y_px, true_x_px, true_y_px, camera: CameraMod
 class OdaTrajectory(Trajectory):
     """Replay of an ODA optitrack.csv (80 Hz mocap, world Y up), converted to our z-up world and FLU body.
 
-    Mocap world (X, Y up, Z) -> ours (x, y, z) = (X, −Z, Y). The drone's rigid body has Y up and Z along the flight
-    direction (on sequence 3 its Z axis points along the flown path within ~10°), so body FLU = (Z_rb, X_rb, Y_rb).
+    Mocap world (X, Y up, Z) -> ours (x, y, z) = (X, −Z, Y). The drone's rigid body has roughly Y up and Z along
+    the flight, so FLU ≈ (Z_rb, X_rb, Y_rb); the camera is not aligned with that rigid body, though. `mount_zyx_deg`
+    rotates it onto the body whose +x is the camera's optical axis (the FLU of docs/architecture.md). The default
+    was fitted on sequence 3 (Kabsch on the recorded gyro and accelerometer against the mocap's body rates and
+    specific force; it brings the gyro correlation to 0.8 / 0.74 / 0.41 and the mean specific force to within
+    0.4 m/s² per axis): the camera looks ~17° left of and ~25° below the rigid body's Z. That fit reads the real
+    imu.csv as (x left, y up, z along the lens), i.e. optical = (−x, −y, +z) of that file.
 
     The mocap attitude is noisy (~0.02 rad per frame, with rare glitches of ~0.5 rad), which differentiated would
     swamp the gyro, so positions and attitudes are de-spiked (5-sample median) and low-passed (Gaussian,
@@ -197,8 +202,10 @@ class OdaTrajectory(Trajectory):
     #: ours-from-mocap for world vectors, and FLU-from-rigid-body for body vectors.
     WORLD_FROM_MOCAP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
     FLU_FROM_RIGID_BODY = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    #: camera body from (Z_rb, X_rb, Y_rb), intrinsic Z-Y-X (yaw, pitch, roll) in degrees; fitted on sequence 3
+    MOUNT_ZYX_DEG = (-9.7, -28.3, -13.4)
 
-    def __init__(self, mocap: np.ndarray, smooth_s: float = 0.05):
+    def __init__(self, mocap: np.ndarray, smooth_s: float = 0.05, mount_zyx_deg=MOUNT_ZYX_DEG):
         from scipy.interpolate import CubicSpline
         from scipy.ndimage import gaussian_filter1d, median_filter
         from scipy.spatial.transform import Rotation
@@ -219,7 +226,9 @@ class OdaTrajectory(Trajectory):
 
         pos = np.stack([mocap["x_m"], mocap["y_m"], mocap["z_m"]], axis=1) @ self.WORLD_FROM_MOCAP.T
         quat = np.stack([mocap["qx"], mocap["qy"], mocap["qz"], mocap["qw"]], axis=1)
-        r_ours = self.WORLD_FROM_MOCAP @ Rotation.from_quat(quat).as_matrix() @ self.FLU_FROM_RIGID_BODY.T
+        mount = Rotation.from_euler("ZYX", mount_zyx_deg, degrees=True).as_matrix()
+        body_from_rb = mount @ self.FLU_FROM_RIGID_BODY
+        r_ours = self.WORLD_FROM_MOCAP @ Rotation.from_quat(quat).as_matrix() @ body_from_rb.T
         rot = Rotation.from_matrix(r_ours)
         self._r_mean = rot.mean()
         self._rotvec = CubicSpline(t_s, smooth((self._r_mean.inv() * rot).as_rotvec()), axis=0)
@@ -229,10 +238,10 @@ class OdaTrajectory(Trajectory):
         self.position_m = pos
 
     @classmethod
-    def from_csv(cls, path: str | Path, smooth_s: float = 0.05) -> "OdaTrajectory":
+    def from_csv(cls, path: str | Path, smooth_s: float = 0.05, mount_zyx_deg=MOUNT_ZYX_DEG) -> "OdaTrajectory":
         from faithpilot.sim.oda import read_optitrack_csv
 
-        return cls(read_optitrack_csv(path), smooth_s)
+        return cls(read_optitrack_csv(path), smooth_s, mount_zyx_deg)
 
     def _attitude(self, t_s: np.ndarray) -> np.ndarray:
         from scipy.spatial.transform import Rotation
