@@ -217,3 +217,41 @@ def test_from_arrays_plays_a_recording_in_real_time():
     h = asyncio.run(main())
     np.testing.assert_array_equal(h.all_events(), events)
     assert len(h.events) > 1  # released over time, not in one burst
+
+
+def test_the_loop_keeps_running_through_the_start_sequence():
+    fake = FakeDvs240Backend()
+    ticks = []
+
+    async def main():
+        source = Dvs240Source(SETTINGS, backend=fake)
+        task = asyncio.create_task(source.run(lambda e, i: None))
+        while not source.connected:  # the start sequence sleeps >= 260 ms in its thread meanwhile
+            ticks.append(len(fake.config_writes()))
+            await asyncio.sleep(0.01)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    # the loop ticked while the device was being configured and started, not only before and after
+    assert len(set(ticks)) >= 3
+
+
+def test_handoff_drops_the_oldest_when_the_loop_lags(monkeypatch):
+    from faithpilot.drivers import dvs240
+    from faithpilot.queues import DROPS
+
+    monkeypatch.setattr(dvs240, "_HANDOFF_MAX_ITEMS", 10)
+    delivered = []
+
+    async def main():
+        handoff = dvs240._Handoff(asyncio.get_running_loop(), lambda e, i: delivered.append(e))
+        for k in range(5):  # the loop does not run in between: 5 x 4 events pile up
+            handoff.put(make_events([k] * 4, [0] * 4, [0] * 4, [1] * 4), np.zeros(0, IMU_DTYPE))
+        await asyncio.sleep(0)
+
+    before = DROPS["dvs240.loop_backlog_events"]
+    asyncio.run(main())
+    assert len(delivered) == 1 and list(delivered[0]["t_us"]) == [3] * 4 + [4] * 4  # newest kept, coalesced
+    assert DROPS["dvs240.loop_backlog_events"] == before + 12

@@ -58,8 +58,17 @@ def time_decode(data: bytes, repeats: int) -> tuple[float, int]:
 
 
 def run(args) -> int:
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core, as the reader thread gets
+    if not hasattr(os, "sched_setaffinity"):
+        return _run(args)
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cores)})  # one core, as the reader thread gets
+    try:
+        return _run(args)
+    finally:
+        os.sched_setaffinity(0, cores)
+
+
+def _run(args) -> int:
     rng = np.random.default_rng(args.seed)
     print(f"DVS240 decode, one core, {TRANSFER_BYTES // 1024} KiB transfers, best of {args.repeats}")
     print(f"{'stream':<8} {'events':>10} {'words/ev':>9} {'MEv/s':>8} {'MB/s':>8}  target {TARGET_EV_PER_S / 1e6:.0f} MEv/s,"
