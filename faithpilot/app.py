@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import importlib
+import os
 import signal
 import statistics
 import time
@@ -53,6 +54,8 @@ class CameraSource(Protocol):
 
 
 class RangeSource(Protocol):
+    """on_range(distance_m or None when the frame had no valid reading, host receive time µs)."""
+
     async def run(self, on_range: Callable[[float | None, int], None]) -> None: ...
 
 
@@ -76,11 +79,17 @@ class Devices:
 
 
 def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
-    """The real devices from the config. The camera is looked for now (it is the one device whose driver would
-    otherwise wait for it forever); serial ports that cannot be opened raise DeviceMissing when their task starts."""
+    """The real devices from the config. Every device is looked for now: the camera and TFMini drivers would
+    otherwise wait for a missing device forever (they reconnect after a loss in flight, which is what they are for)."""
     from faithpilot.drivers.dvs240 import Dvs240Source, default_backend, find_cameras
 
     d = config.drivers
+    ports = {"iNav": d.flight_controller.port, "TFMini": d.tfmini.port}
+    if d.flight_controller.backend == "mavlink":
+        ports["CRSF receiver"] = d.crsf.port
+    for name, port in ports.items():
+        if not os.path.exists(port):
+            raise DeviceMissing(f"{name}: serial port {port!r} does not exist")
     backend = usb_backend or default_backend()
     cameras = find_cameras(backend)
     if not any(c.supported for c in cameras):
@@ -214,8 +223,8 @@ class FlightProcess:
         for batch in self.batcher.push(events, imu, now):
             self.batches.offer(batch)
 
-    def _on_range(self, distance_m: float | None, strength: int) -> None:
-        self.core.observe_range(self.clock.now_us(), distance_m)
+    def _on_range(self, distance_m: float | None, t_us: int) -> None:
+        self.core.observe_range(t_us, distance_m)
         self.stats.count("ranges")
 
     # ----- tasks ------------------------------------------------------------------------------------------------

@@ -59,7 +59,7 @@ class FakeRange:
         while True:
             await asyncio.sleep(0.01)
             if not self.silent:
-                on_range(self.height_m, 1000)
+                on_range(self.height_m, now_us())
 
 
 class FakeFc:

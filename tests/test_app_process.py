@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from ptys import open_pty_pair
 
 TESTS = Path(__file__).resolve().parent
 
@@ -64,12 +65,26 @@ def test_missing_device_exits_3_with_a_message(tmp_path):
     assert "/dev/nonexistent" in err and "device is missing" in out
 
 
-def test_no_camera_on_this_machine_exits_3(tmp_path):
-    # The real device builder: there is no DVS240 on a CI machine.
+def test_missing_serial_port_exits_3(tmp_path):
+    # The real device builder with the shipped ports, which do not exist on a CI machine.
     proc, _ = start(tmp_path)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 3, err[-3000:]
-    assert "DVS240" in out
+    assert "iNav: serial port '/dev/ttyAMA0' does not exist" in out
+
+
+def test_no_camera_on_this_machine_exits_3(tmp_path):
+    ptys = [open_pty_pair(), open_pty_pair()]
+    config = tmp_path / "ports.toml"
+    config.write_text(f'[drivers.flight_controller]\nport = "{ptys[0].path}"\n[drivers.tfmini]\nport = "{ptys[1].path}"\n')
+    try:
+        proc, _ = start(tmp_path, "--config", str(config))
+        out, err = proc.communicate(timeout=60)
+    finally:
+        for pair in ptys:
+            pair.close()
+    assert proc.returncode == 3, err[-3000:]
+    assert "DVS240: no supported camera" in out
 
 
 def test_bad_config_exits_2(tmp_path):

@@ -22,9 +22,10 @@ class Decision:
     reason: str = "test"
 
 
-def telemetry(t_us, armed=True, override=True, failsafe=False, yaw_rad=0.0, throttle_us=1450, aux=(1000, 1000, 1000, 1000)):
+def telemetry(t_us, armed=True, override=True, failsafe=False, yaw_rad=0.0, throttle_us=1450, aux=(1000, 1000, 1000, 1000),
+              roll_rad=0.0):
     rc = RcFrame(throttle_us=throttle_us, aux_us=aux)
-    return Telemetry(t_us, armed, override, failsafe, 0.0, 0.0, yaw_rad, 0.0, 0.0, 0.0, rc)
+    return Telemetry(t_us, armed, override, failsafe, roll_rad, 0.0, yaw_rad, 0.0, 0.0, 0.0, rc)
 
 
 class Flight:
@@ -255,6 +256,16 @@ def test_release_failsafes(silent, timeout_ms):
     first_release = next(i for i, c in enumerate(commands) if isinstance(c, Release))
     assert (first_release + 1) * TICK_US > timeout_ms * 1000 >= first_release * TICK_US
     assert flight.core.mode is Mode.FAILSAFE
+
+
+def test_telemetry_without_attitude_is_not_flown():
+    flight = Flight()
+    flight.tel = dict(armed=True, override=True, roll_rad=float("nan"))
+    assert isinstance(flight.tick(), Release) and flight.core.mode is Mode.MANUAL
+    flight.tel = dict(armed=True, override=True)
+    assert isinstance(flight.tick(), RcFrame)
+    flight.tel = dict(armed=True, override=True, roll_rad=float("nan"))
+    assert isinstance(flight.tick(), Release) and "telemetry_lost->release" in flight.core.last_failsafe.reasons
 
 
 def test_fc_failsafe_releases():

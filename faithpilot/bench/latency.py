@@ -2,8 +2,7 @@
 
 `TwinRig` assembles the devices as twins: the DVS240 on the fake pyusb backend fed live by a feeder thread (events
 released as the device clock passes them), the iNav twin speaking MSP on a pseudo-terminal with the real MspLink,
-and a TFMini (its twin on a pty when that driver is installed, else an in-process range). The end-to-end tests use
-the same rig.
+and the TFMini twin on a pty with the real TfminiSource. The end-to-end tests use the same rig.
 
 Measured: from the host receiving a batch's last event to the next RC frame arriving at the simulated iNav (the
 frame that carries the decision of that batch at the latest), p50/p99, under a ~1 M events/s stream; and the control
@@ -67,19 +66,6 @@ class EventFeeder(threading.Thread):
         self.stop_event.set()
 
 
-class InProcessRange:
-    """A TFMini stand-in (used until the TFMini twin exists): `height_m` at 100 Hz, `silent` stops it."""
-
-    def __init__(self, height_m: float = 1.0, rate_hz: float = 100.0):
-        self.height_m, self.rate_hz, self.silent = height_m, rate_hz, False
-
-    async def run(self, on_range) -> None:
-        while True:
-            await asyncio.sleep(1.0 / self.rate_hz)
-            if not self.silent:
-                on_range(self.height_m, 1000)
-
-
 def pilot_frame(config: FaithpilotConfig, override_on: bool = True, armed: bool = True, throttle_us: int = 1450) -> RcFrame:
     """The pilot's sticks and switches: arm channel and the MSP RC OVERRIDE box switch (high = on)."""
     ch = config.drivers.channels
@@ -89,43 +75,41 @@ def pilot_frame(config: FaithpilotConfig, override_on: bool = True, armed: bool 
     return RcFrame(throttle_us=throttle_us, aux_us=tuple(aux))
 
 
-@dataclass
 class TwinRig:
-    """The simulated devices and the config that points the flight process at them. Build it inside a running loop."""
+    """The simulated devices, and `config` pointing the flight process at them. Create it inside a running loop;
+    `close()` it afterwards. Faults: `camera_backend.unplug()`, `feeder.paused`, `tfmini.set_silent()`,
+    `inav.silent`, `inav.set_pilot(...)`, bytes written to `inav.master` reach the link as garbage."""
 
-    config: FaithpilotConfig
-    camera_backend: object
-    feeder: EventFeeder
-    inav: object
-    rangefinder: object
-    devices: Devices
-
-    @classmethod
-    def create(cls, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None) -> "TwinRig":
+    def __init__(self, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None):
         from faithpilot.drivers.dvs240 import Dvs240Source
         from faithpilot.drivers.inav_msp import MspLink
+        from faithpilot.drivers.tfmini import TfminiSource
         from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
         from faithpilot.sim.devices.inav_twin import InavTwin
+        from faithpilot.sim.devices.tfmini_twin import TfminiTwin
 
-        ch = config.drivers.channels
-        inav = InavTwin("msp", channels=ch, msp_override_channels=config.drivers.flight_controller.msp_override_mask,
-                        box_channel=ch.override_switch_channel)
-        inav.set_pilot(pilot_frame(config))
-        inav.start()
-        fc_settings = config.drivers.flight_controller.model_copy(update={"port": inav.path})
-        config = config.model_copy(update={"drivers": config.drivers.model_copy(update={"flight_controller": fc_settings})})
-        backend = FakeDvs240Backend()
-        feeder = EventFeeder(backend, encode_chunks(backend.encoder, events, imu))
-        rangefinder = InProcessRange()
-        devices = Devices(Dvs240Source(config.drivers.dvs, backend), rangefinder, MspLink(fc_settings, ch), pipeline=pipeline)
-        return cls(config, backend, feeder, inav, rangefinder, devices)
+        d = config.drivers
+        self.inav = InavTwin("msp", channels=d.channels, msp_override_channels=d.flight_controller.msp_override_mask,
+                             box_channel=d.channels.override_switch_channel)
+        self.inav.set_pilot(pilot_frame(config))
+        self.inav.start()
+        self.height_m = config.control.altitude.target_m
+        self.tfmini = TfminiTwin(lambda: self.height_m)
+        ports = {"flight_controller": {"port": self.inav.path}, "tfmini": {"port": self.tfmini.start()}}
+        drivers = d.model_copy(update={k: getattr(d, k).model_copy(update=v) for k, v in ports.items()})
+        self.config = config.model_copy(update={"drivers": drivers})
+        self.camera_backend = FakeDvs240Backend()
+        self.feeder = EventFeeder(self.camera_backend, encode_chunks(self.camera_backend.encoder, events, imu))
+        self.devices = Devices(Dvs240Source(drivers.dvs, self.camera_backend), TfminiSource(drivers.tfmini),
+                               MspLink(drivers.flight_controller, drivers.channels), pipeline=pipeline)
 
     def rc_commands(self) -> list[tuple[float, tuple[int, ...]]]:
-        """(monotonic s, wire channels) of every MSP_SET_RAW_RC the simulated iNav received."""
+        """(monotonic s, wire-order µs) of every MSP_SET_RAW_RC the simulated iNav received."""
         return [(c.t_s, _u16_le(c.message.payload)) for c in list(self.inav.commands) if c.name == MSP_SET_RAW_RC]
 
     def close(self) -> None:
         self.feeder.stop()
+        self.tfmini.stop()
         self.inav.close()
 
 
@@ -190,7 +174,7 @@ def run(args) -> int:
     events, imu = dense_stream(config, args.rate, total_s + 0.5)
 
     async def main():
-        rig = TwinRig.create(config, events, imu)
+        rig = TwinRig(config, events, imu)
         stats = FlightStats(keep_all=True)
         try:
             code, process = await fly_rig(rig, total_s, stats=stats)

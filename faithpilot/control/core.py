@@ -159,7 +159,9 @@ class FlightCore:
             dvs_stale=stale(Input.DVS, now_us),
             imu_stale=stale(Input.IMU, now_us),
             tfmini_stale=stale(Input.TFMINI, now_us),
-            telemetry_lost=stale(Input.TELEMETRY, now_us),
+            # Telemetry without an attitude (not reported yet) cannot be flown on: tilt compensation and yaw hold need it.
+            telemetry_lost=stale(Input.TELEMETRY, now_us) or tel is None
+            or not all(math.isfinite(a) for a in (tel.roll_rad, tel.pitch_rad, tel.yaw_rad)),
             crsf_lost=self.mavlink and stale(Input.CRSF, now_us),
             pipeline_stale=stale(Input.PIPELINE, now_us),
             altitude_unavailable=range_unavailable(now_us, self._range_t_us, self.control.altitude),
