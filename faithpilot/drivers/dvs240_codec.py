@@ -370,7 +370,7 @@ def _decode_words(words, state, counters, columns, rows, invert_xy, imu_sign, te
     return n_ev, n_imu
 
 
-def _temperature_formula(imu_type: int) -> tuple[float, float]:
+def temperature_formula(imu_type: int) -> tuple[float, float]:
     """(divisor, offset °C): MPU-9250 raw/333.87 + 21, MPU-6050/6150 raw/340 + 35."""
     return (333.87, 21.0) if imu_type == IMU_TYPE_MPU9250 else (340.0, 35.0)
 
@@ -394,7 +394,7 @@ class Dvs240Decoder:
         # the device's mounting flips and the configured ones both negate, so they cancel when both are set
         flips = [dev != cfg for dev, cfg in zip(device_imu_flip_xyz, settings.imu_flip_xyz)]
         self._imu_sign = np.array([-1.0 if f else 1.0 for f in flips])
-        self._temp_div, self._temp_offset_c = _temperature_formula(imu_type)
+        self._temp_div, self._temp_offset_c = temperature_formula(imu_type)
         self._source = source
         self._state = np.zeros(_STATE_SIZE, dtype=np.int64)
         self._state[_S_IMU_IGNORE] = 1

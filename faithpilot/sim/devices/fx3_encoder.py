@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from faithpilot.drivers.dvs240_codec import IMU_TYPE_MPU9250, STANDARD_GRAVITY_MPS2, _temperature_formula
+from faithpilot.drivers.dvs240_codec import STANDARD_GRAVITY_MPS2, temperature_formula
 from faithpilot.jit import njit
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
 
@@ -67,7 +67,7 @@ def imu_to_raw(imu: np.ndarray, accel_fs: int, gyro_fs: int, imu_type: int = 1) 
     """IMU_DTYPE samples -> int16 raw (n, 7) in wire order ax ay az temp gx gy gz, saturating like the sensor."""
     a_lsb_per_mps2 = 16384.0 / (1 << accel_fs) / STANDARD_GRAVITY_MPS2
     g_lsb_per_radps = 65536.0 / (500.0 * (1 << gyro_fs)) * 180.0 / math.pi
-    temp_div, temp_offset_c = _temperature_formula(imu_type)
+    temp_div, temp_offset_c = temperature_formula(imu_type)
     columns = (
         imu["ax_mps2"] * a_lsb_per_mps2, imu["ay_mps2"] * a_lsb_per_mps2, imu["az_mps2"] * a_lsb_per_mps2,
         (imu["temp_c"].astype(np.float64) - temp_offset_c) * temp_div,
@@ -186,9 +186,3 @@ class Fx3Encoder:
         if len(events) and (events["x"].max() >= self.columns or events["y"].max() >= self.rows):
             raise ValueError(f"event outside the {self.columns}x{self.rows} array")
 
-
-__all__ = [
-    "Fx3Encoder", "IMU_END_WORD", "IMU_START_WORD", "IMU_TYPE_MPU9250", "TIMESTAMP_RESET_WORD", "imu_byte_word",
-    "imu_sample_words", "imu_scale_word", "imu_to_raw", "timestamp_word", "words_to_bytes", "wrap_word", "x_word",
-    "y_word",
-]
