@@ -155,6 +155,8 @@ class Recorder:
     source: str
     config: dict
     scenario: dict | None = None
+    #: False keeps only the per-batch results (campaigns): no event/IMU copies, so the file cannot be replayed.
+    keep_inputs: bool = True
     meta: dict = field(default_factory=dict)
     calls: list = field(default_factory=list)
     events: list = field(default_factory=list)
@@ -180,8 +182,9 @@ class Recorder:
         self._n_imu += len(imu)
         row["events_stop"], row["imu_stop"] = self._n_events, self._n_imu
         row["foe_x_px"] = row["foe_y_px"] = row["ttc_s"] = math.nan
-        self.events.append(np.array(events, copy=True))
-        self.imu.append(np.array(imu, copy=True))
+        if self.keep_inputs:
+            self.events.append(np.array(events, copy=True))
+            self.imu.append(np.array(imu, copy=True))
         self.batches.append(row)
         return len(self.batches) - 1
 
@@ -194,6 +197,8 @@ class Recorder:
         self.call("decision", t_us, index)
 
     def arrays(self, transitions: list[dict], states: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        if not self.keep_inputs:
+            raise ValueError("this recorder kept no event/IMU inputs (keep_inputs=False): nothing replayable to save")
         header = {
             "format": FORMAT, "version": VERSION, "source": self.source, "config": self.config,
             "scenario": self.scenario, "transitions": transitions, "meta": self.meta,
@@ -212,6 +217,10 @@ class Recorder:
         if states is not None:
             out["states"] = states
         return out
+
+    def batch_log(self) -> np.ndarray:
+        """Every batch's result as flown (BATCH_DTYPE)."""
+        return np.array(self.batches, dtype=BATCH_DTYPE)
 
     def save(self, path: str | Path, transitions: list[dict], states: np.ndarray | None = None) -> Path:
         path = Path(path)

@@ -100,6 +100,11 @@ class ScenarioSettings(Section):
     end_past_pole_m: float = Field(1.0, ge=0.0, le=20.0)
     #: Longest flight, s (a no-decision flight stops here).
     max_duration_s: float = Field(12.0, gt=0.5, le=600.0)
+    #: Virtual time (--fast): a batch's decision reaches the flight core this long after the batch's end, ms
+    #: (the pipeline's compute time on the companion computer; `faithpilot bench batch` measures it).
+    pipeline_latency_ms: float = Field(5.0, ge=0.0, le=100.0)
+    #: TFMini frame rate of the simulated lidar, Hz (the sensor's default is 100).
+    tfmini_rate_hz: float = Field(100.0, ge=1.0, le=1000.0)
     #: Factor on every texture density of the scene (1 = the scene's own; lower = plainer surfaces).
     texture_density: float = Field(1.0, gt=0.0, le=10.0)
     #: Multiplier on the event simulator's background noise rate.

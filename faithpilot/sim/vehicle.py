@@ -20,7 +20,7 @@ import numpy as np
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sim.settings import VehicleSettings
 
-GRAVITY_MPS2 = 9.80665
+from faithpilot.sim.trajectory import GRAVITY_MPS2  # noqa: E402  (one value of g for the whole simulator)
 
 #: One integration step of the vehicle: pose, velocity, body rates and specific force (accelerometer reading
 #: without noise, body frame), all in the units of their names.
@@ -162,6 +162,10 @@ class Vehicle:
             self.pos[2] = 0.0
             self.vel[2] = max(self.vel[2], 0.0)
         self._accel = acc
+
+    def snapshot(self) -> np.ndarray:
+        """The current state as a one-row VEHICLE_STATE_DTYPE array (the flight's first sample)."""
+        return np.array([self._row()], dtype=VEHICLE_STATE_DTYPE)
 
     def _row(self) -> tuple:
         r = rotation_world_from_body(self.roll, self.pitch, self.yaw)

@@ -1,0 +1,165 @@
+"""Campaigns: many randomised closed-loop flights, scored like the paper's real flights.
+
+Each trial is `random_scenario(settings, seed, index)` flown in virtual time. Success rate: collision courses that
+ended "avoided" (an avoidance started and the vehicle never touched the pole). False-alarm rate: near passes on which
+an avoidance started. The paper avoided the pole on 20 of 25 real flights (80 %); our goals are >= 95 % success and
+<= 5 % false alarms. Trials are independent and seeded, so `--jobs` changes only the wall time, not the numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from faithpilot.config import FaithpilotConfig
+
+PAPER_SUCCESS = (20, 25)
+GOAL_SUCCESS = 0.95
+GOAL_FALSE_ALARM = 0.05
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    index: int
+    kind: str
+    low_texture: bool
+    verdict: str
+    avoid_started: bool
+    min_distance_m: float
+    lateral_offset_m: float
+    speed_mps: float
+    heading_deg: float
+    flight_s: float
+    wall_s: float
+    end_reason: str
+    first_avoid_cause: str
+
+
+def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool) -> TrialOutcome:
+    import math
+
+    from faithpilot.sim.closed_loop import fly_virtual
+    from faithpilot.sim.scenario import random_scenario
+
+    scenario = random_scenario(config.sim.scenario, seed, index, low_texture)
+    result = fly_virtual(scenario, config)
+    avoid = [tr for tr in result.transitions if tr["target"] == "AVOID"]
+    return TrialOutcome(
+        index=index,
+        kind=scenario.kind,
+        low_texture=low_texture,
+        verdict=result.verdict,
+        avoid_started=result.avoid_started,
+        min_distance_m=result.min_distance_m,
+        lateral_offset_m=scenario.lateral_offset_m(scenario.poles[0]),
+        speed_mps=scenario.cruise_speed_mps,
+        heading_deg=math.degrees(scenario.heading_rad),
+        flight_s=result.flight_s,
+        wall_s=result.wall_s,
+        end_reason=result.end_reason,
+        first_avoid_cause=avoid[0]["cause"] if avoid else "",
+    )
+
+
+def _run_trial_packed(packed: tuple) -> TrialOutcome:
+    config_dict, seed, index, low_texture = packed
+    return run_trial(FaithpilotConfig.model_validate(config_dict), seed, index, low_texture)
+
+
+def run_campaign(
+    config: FaithpilotConfig, trials: int, jobs: int = 1, seed: int = 1, low_texture: bool = False, progress: bool = True
+) -> list[TrialOutcome]:
+    if trials < 1:
+        raise ValueError(f"trials = {trials}: need at least one")
+    if jobs < 1:
+        raise ValueError(f"jobs = {jobs}: need at least one worker")
+    from tqdm import tqdm
+
+    config_dict = config.model_dump(mode="json")
+    work = [(config_dict, seed, i, low_texture) for i in range(trials)]
+    bar = tqdm(total=trials, desc="low-texture trials" if low_texture else "trials", disable=not progress, unit="flight")
+    outcomes: list[TrialOutcome] = []
+    try:
+        if jobs == 1:
+            for item in work:
+                outcomes.append(_run_trial_packed(item))
+                bar.update()
+        else:
+            # spawn: the parent holds tqdm's monitor thread, and forking a threaded process is unsafe.
+            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                for outcome in pool.map(_run_trial_packed, work):
+                    outcomes.append(outcome)
+                    bar.update()
+    finally:
+        bar.close()
+    return outcomes
+
+
+@dataclass(frozen=True)
+class CampaignRates:
+    collision_courses: int
+    avoided: int
+    collided: int
+    near_passes: int
+    false_alarms: int
+
+    @property
+    def success_rate(self) -> float:
+        return self.avoided / self.collision_courses if self.collision_courses else float("nan")
+
+    @property
+    def false_alarm_rate(self) -> float:
+        return self.false_alarms / self.near_passes if self.near_passes else float("nan")
+
+
+def rates(outcomes: list[TrialOutcome]) -> CampaignRates:
+    courses = [o for o in outcomes if o.kind == "collision"]
+    passes = [o for o in outcomes if o.kind == "near_pass"]
+    return CampaignRates(
+        collision_courses=len(courses),
+        avoided=sum(o.verdict == "avoided" for o in courses),
+        collided=sum(o.verdict == "collided" for o in outcomes),
+        near_passes=len(passes),
+        false_alarms=sum(o.avoid_started for o in passes),
+    )
+
+
+def report_lines(outcomes: list[TrialOutcome], label: str) -> list[str]:
+    r = rates(outcomes)
+    paper = PAPER_SUCCESS[0] / PAPER_SUCCESS[1]
+    wall = sum(o.wall_s for o in outcomes)
+    flight = sum(o.flight_s for o in outcomes)
+    return [
+        f"{label}: {len(outcomes)} trials ({r.collision_courses} collision courses, {r.near_passes} near passes)",
+        f"  success (collision courses avoided): {r.avoided}/{r.collision_courses} = {100 * r.success_rate:.1f} %"
+        f"   [paper: {PAPER_SUCCESS[0]}/{PAPER_SUCCESS[1]} = {100 * paper:.0f} %; goal >= {100 * GOAL_SUCCESS:.0f} %]",
+        f"  false alarms (near passes with an avoidance): {r.false_alarms}/{r.near_passes} = "
+        f"{100 * r.false_alarm_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
+        f"  collisions (any trial): {r.collided}",
+        f"  simulated {flight:.1f} s of flight in {wall:.1f} s of worker time",
+    ]
+
+
+def write_csv(outcomes: list[TrialOutcome], path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(TrialOutcome.__dataclass_fields__))
+        writer.writeheader()
+        for o in outcomes:
+            writer.writerow(asdict(o))
+    return path
+
+
+def run_campaign_cli(
+    config: FaithpilotConfig, trials: int, jobs: int, seed: int, low_texture: bool, out: Path
+) -> int:
+    outcomes = run_campaign(config, trials, jobs, seed, low_texture)
+    label = "low-texture pole" if low_texture else "textured pole"
+    for line in report_lines(outcomes, f"{label}, seed {seed}"):
+        print(line)
+    name = f"campaign_{'low_texture_' if low_texture else ''}seed{seed}_n{trials}.csv"
+    print(f"per-trial results: {write_csv(outcomes, out / name)}")
+    return 0

@@ -1,0 +1,376 @@
+"""`faithpilot sim`: a closed-loop flight at a pole with no hardware.
+
+The world is a scene, the vehicle model, the event-camera simulator, the IMU simulator and a TFMini reading of the
+vehicle's height. The flight code is the real one: `FlightCore` (state machine, altitude hold, failsafe) and
+`run_batch` (the vision pipeline), driven in virtual time exactly as the flight process drives them: the same batch
+slicing (pipeline.batch_ms of events), the same control rate (control.rate_hz), telemetry at
+drivers.flight_controller.telemetry_rate_hz, TFMini frames at sim.scenario.tfmini_rate_hz, and a batch's decision
+reaching the core sim.scenario.pipeline_latency_ms after the batch ends. Deterministic and seeded: the same
+scenario and config give the same flight, faster than real time.
+
+A flight ends past the pole, on contact (the prop disc touches the pole), or after max_duration_s, with a verdict:
+"collided", "avoided" (an avoidance started and nothing was hit), or "no decision".
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import structlog
+
+from faithpilot.camera import CameraModel
+from faithpilot.config import ConfigError, FaithpilotConfig, load_config
+from faithpilot.control.commands import Release, angle_to_stick_us
+from faithpilot.control.core import FlightCore
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.fc_link import Telemetry
+from faithpilot.recording import Recorder, RecordingCore, transition_dicts
+from faithpilot.sim.scenario import Scenario, cruise_drag_per_s, default_scenario, offset_scenario
+from faithpilot.sim.scene import load_scene
+from faithpilot.sim.imu_sim import ImuNoise, imu_samples
+from faithpilot.sim.vehicle import (
+    GRAVITY_MPS2,
+    VEHICLE_STATE_DTYPE,
+    Vehicle,
+    VehicleInit,
+    pose_at_from_states,
+    rotation_world_from_body,
+)
+
+log = structlog.get_logger()
+
+VERDICTS = ("avoided", "collided", "no decision")
+
+
+# ----- the world ---------------------------------------------------------------------------------------------------
+class World:
+    """Everything outside the flight code: scene, vehicle, event camera, IMU and lidar, in one simulated time."""
+
+    def __init__(self, scenario: Scenario, config: FaithpilotConfig):
+        from faithpilot.sim.event_sim import EventCameraSim  # heavy (numba): imported only when flying
+
+        self.scenario = scenario
+        self.config = config
+        scene = load_scene(scenario.scene)
+        if scenario.texture_density != 1.0:
+            scene = scene.with_texture_density(scenario.texture_density)
+        self.scene = scene
+        ev = config.sim.events
+        event_settings = ev.model_copy(
+            update={
+                "noise_rate_hz": ev.noise_rate_hz * scenario.noise_scale,
+                "contrast_threshold": ev.contrast_threshold * scenario.contrast_scale,
+            }
+        )
+        # The vehicle's drag makes the cruise pitch settle at the scenario's cruise speed.
+        vehicle_settings = config.sim.vehicle.model_copy(
+            update={"drag_per_s": cruise_drag_per_s(scenario.cruise_speed_mps, config.control.cruise_pitch_deg)}
+        )
+        self.vehicle = Vehicle(
+            vehicle_settings,
+            config.control.max_angle_deg,
+            VehicleInit(
+                position_m=scenario.start_xyz_m,
+                yaw_rad=scenario.heading_rad,
+                speed_mps=scenario.cruise_speed_mps,
+                pitch_rad=math.radians(config.control.cruise_pitch_deg),
+            ),
+        )
+        self.pilot_frame = pilot_cruise_frame(config)
+        self.vehicle.set_rc(self.pilot_frame)
+        self.camera = CameraModel.from_settings(config.camera)
+        self.camera_sim = EventCameraSim(scene, self.camera, event_settings, seed=scenario.seed)
+        self.imu_noise = ImuNoise(config.sim.imu, seed=scenario.seed + 1)
+        first = self.vehicle.snapshot()
+        self.camera_sim.reset(int(first["t_us"][0]), self.vehicle.pose())
+        self.states: list[np.ndarray] = [first]
+        self._window = first  # states since the last camera read, plus the one before it
+        self._imu_t_us = int(first["t_us"][0])
+
+    def step_to(self, t_us: int) -> None:
+        states = self.vehicle.step_to(t_us)
+        if states.size:
+            self.states.append(states)
+            self._window = np.concatenate([self._window, states])
+
+    def read_camera(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
+        """Events and IMU samples in (last read, t_us]; the vehicle must already be stepped to t_us."""
+        window = self._window
+        events = self.camera_sim.advance(t_us, pose_at_from_states(window))
+        imu = imu_window(window, self._imu_t_us, t_us, self.config.sim.imu, self.imu_noise)
+        self._imu_t_us = t_us
+        self._window = window[-1:]
+        return events, imu
+
+    def telemetry(self, t_us: int, backend: str) -> Telemetry:
+        """What iNav reports: its attitude (roll right +, pitch nose down +, heading clockwise), the gyro in its
+        FRD body frame, and the channels it flies on."""
+        v = self.vehicle
+        p, q, r = v.rates
+        return Telemetry(
+            t_us=t_us, armed=True, override_mode_active=True if backend == "msp" else None, failsafe=False,
+            roll_rad=v.roll, pitch_rad=v.pitch, yaw_rad=-v.yaw, p_radps=p, q_radps=-q, r_radps=-r, rc=v.rc,
+        )
+
+    def range_m(self) -> float:
+        """TFMini pointing down on a flat floor: the slant distance along the tilted body axis."""
+        v = self.vehicle
+        return v.height_m / max(math.cos(v.roll) * math.cos(v.pitch), 0.2)
+
+    def all_states(self) -> np.ndarray:
+        return np.concatenate(self.states) if self.states else np.zeros(0, VEHICLE_STATE_DTYPE)
+
+
+def imu_window(states: np.ndarray, t0_us: int, t1_us: int, settings, noise) -> np.ndarray:
+    """IMU samples at settings.rate_hz in (t0, t1], interpolated from the vehicle's states (which span the window)."""
+    period_us = 1e6 / settings.rate_hz
+    k = np.arange(math.floor(t0_us / period_us) + 1, math.floor(t1_us / period_us) + 1)
+    t_us = np.round(k * period_us).astype(np.int64)
+    t_us = t_us[(t_us > t0_us) & (t_us <= t1_us)]
+    st = states["t_us"].astype(np.float64)
+
+    def col(name: str, values=None) -> np.ndarray:
+        return np.interp(t_us, st, states[name] if values is None else values)
+
+    yaw = np.unwrap(states["yaw_rad"])
+    rot = np.stack([
+        rotation_world_from_body(r, p, y)
+        for r, p, y in zip(col("roll_rad"), col("pitch_rad"), col("yaw_rad", yaw))
+    ]).reshape(-1, 3, 3)
+    omega = np.column_stack([col("p_radps"), col("q_radps"), col("r_radps")])
+    f_body = np.column_stack([col("fx_mps2"), col("fy_mps2"), col("fz_mps2")])
+    accel_world = np.einsum("nij,nj->ni", rot, f_body) - np.array([0.0, 0.0, GRAVITY_MPS2])
+    return imu_samples(t_us, rot, omega, accel_world, noise, temp_c=settings.temp_c)
+
+
+def pilot_cruise_frame(config: FaithpilotConfig) -> RcFrame:
+    """The pilot's sticks in the simulation: level cruise at hover throttle, armed, override switch to faithpilot."""
+    ch = config.drivers.channels
+    aux = [1500] * max(ch.count - 4, ch.override_switch_channel - 4, ch.arm_channel - 4)
+    aux[ch.arm_channel - 5] = 2000
+    aux[ch.override_switch_channel - 5] = 1000
+    return RcFrame(
+        roll_us=1500,
+        pitch_us=angle_to_stick_us(config.control.cruise_pitch_deg, config.control.max_angle_deg),
+        throttle_us=config.sim.vehicle.hover_throttle_us,
+        yaw_us=1500,
+        aux_us=tuple(aux),
+    )
+
+
+# ----- results -----------------------------------------------------------------------------------------------------
+@dataclass
+class FlightResult:
+    scenario: Scenario
+    verdict: str
+    #: Closest approach of the vehicle's centre to any pole surface, m.
+    min_distance_m: float
+    avoid_started: bool
+    transitions: list[dict]
+    states: np.ndarray
+    batches: np.ndarray
+    flight_s: float
+    wall_s: float
+    end_reason: str
+    recorder: Recorder | None = field(default=None, repr=False)
+
+    def timeline_lines(self) -> list[str]:
+        t0 = int(self.states["t_us"][0])
+        return [
+            f"{(tr['t_us'] - t0) * 1e-6:7.3f} s  {tr['source']:>8} -> {tr['target']:<8} {tr['cause']}"
+            for tr in self.transitions
+        ]
+
+
+def pole_clearance_m(states: np.ndarray, poles) -> np.ndarray:
+    """Distance from the vehicle's centre to the nearest pole surface, per state, m."""
+    d = np.full(states.shape, np.inf)
+    for pole in poles:
+        d = np.minimum(d, np.hypot(states["x_m"] - pole.x_m, states["y_m"] - pole.y_m) - pole.radius_m)
+    return d
+
+
+def judge(min_distance_m: float, avoid_started: bool, vehicle_width_m: float) -> str:
+    if min_distance_m < 0.5 * vehicle_width_m:
+        return "collided"
+    return "avoided" if avoid_started else "no decision"
+
+
+# ----- virtual-time driver ----------------------------------------------------------------------------------------
+# Stream order at equal times: sensors first, then the pipeline, then the control tick that uses them.
+_RANGE, _TELEMETRY, _PILOT, _BATCH, _DECISION, _TICK = range(6)
+
+
+def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool = False) -> FlightResult:
+    """One deterministic flight in virtual time. keep_inputs=True keeps everything `faithpilot replay` needs."""
+    from faithpilot.pipeline.batch import PipelineState, run_batch  # heavy (numba): imported only when flying
+
+    wall0 = time.perf_counter()
+    world = World(scenario, config)
+    backend = config.drivers.flight_controller.backend
+    recorder = Recorder("closed_loop", config.model_dump(mode="json"), scenario.to_dict(), keep_inputs=keep_inputs)
+    core = RecordingCore(FlightCore(config), recorder)
+    pipeline = PipelineState.create(config)
+
+    periods_us = {
+        _RANGE: round(1e6 / config.sim.scenario.tfmini_rate_hz),
+        _TELEMETRY: round(1e6 / config.drivers.flight_controller.telemetry_rate_hz),
+        _BATCH: round(config.pipeline.batch_ms * 1000),
+        _TICK: round(1e6 / config.control.rate_hz),
+    }
+    if backend == "mavlink":
+        periods_us[_PILOT] = round(1e6 / 150.0)  # a CRSF receiver's frame rate
+    latency_us = round(config.sim.scenario.pipeline_latency_ms * 1000)
+    t0_us = world.vehicle.t_us
+    queue: list[tuple[int, int, int, object]] = [(t0_us + period, kind, 0, None) for kind, period in periods_us.items()]
+    heapq.heapify(queue)
+    seq = 0
+    pole = scenario.poles[0]
+    end_along_m = scenario.along_course_m(pole.x_m, pole.y_m) + scenario.end_past_pole_m
+    end_us = t0_us + round(scenario.max_duration_s * 1e6)
+    half_width_m = 0.5 * scenario.vehicle_width_m
+    end_reason = f"max_duration_s = {scenario.max_duration_s} elapsed"
+
+    while queue:
+        t_us, kind, _, payload = heapq.heappop(queue)
+        if t_us > end_us:
+            break
+        world.step_to(t_us)
+        v = world.vehicle
+        if pole_clearance_m(v.snapshot(), scenario.poles)[0] < half_width_m:
+            end_reason = "contact with the pole"
+            break
+        if scenario.along_course_m(v.pos[0], v.pos[1]) > end_along_m:
+            end_reason = f"{scenario.end_past_pole_m} m past the pole"
+            break
+        if kind == _RANGE:
+            core.observe_range(t_us, world.range_m())
+        elif kind == _TELEMETRY:
+            core.observe_telemetry(world.telemetry(t_us, backend))
+        elif kind == _PILOT:
+            core.observe_pilot(t_us, world.pilot_frame)
+        elif kind == _BATCH:
+            events, imu = world.read_camera(t_us)
+            if events.size:
+                core.observe_dvs(t_us)
+            if imu.size:
+                core.observe_imu(t_us)
+            index = recorder.batch(events, imu)
+            result = run_batch(events, imu, pipeline, config)
+            seq += 1
+            heapq.heappush(queue, (t_us + latency_us, _DECISION, seq, (index, result)))
+        elif kind == _DECISION:
+            index, result = payload
+            core.observe_batch(t_us, index, result)
+        elif kind == _TICK:
+            command = core.tick(t_us)
+            # iNav flies our override, or the pilot's sticks once we release.
+            world.vehicle.set_rc(world.pilot_frame if isinstance(command, Release) else command)
+        if kind in periods_us:
+            seq += 1
+            heapq.heappush(queue, (t_us + periods_us[kind], kind, seq, None))
+
+    states = world.all_states()
+    transitions = transition_dicts(core.history)
+    avoid_started = any(tr["target"] == "AVOID" for tr in transitions)
+    min_distance_m = float(pole_clearance_m(states, scenario.poles).min())
+    return FlightResult(
+        scenario=scenario,
+        verdict=judge(min_distance_m, avoid_started, scenario.vehicle_width_m),
+        min_distance_m=min_distance_m,
+        avoid_started=avoid_started,
+        transitions=transitions,
+        states=states,
+        batches=recorder.batch_log(),
+        flight_s=(int(states["t_us"][-1]) - t0_us) * 1e-6,
+        wall_s=time.perf_counter() - wall0,
+        end_reason=end_reason,
+        recorder=recorder,
+    )
+
+
+# ----- output ------------------------------------------------------------------------------------------------------
+def write_plot(result: FlightResult, config: FaithpilotConfig, path: Path) -> Path:
+    from faithpilot.sim.plot import plot_flight
+
+    sc = result.scenario
+    title = (
+        f"{sc.label} ({sc.kind}): {result.verdict}, min distance to pole surface {result.min_distance_m:.2f} m"
+    )
+    return plot_flight(
+        path, states=result.states, poles=sc.poles, batches=result.batches, transitions=result.transitions,
+        initial_mode="MANUAL", ttc_threshold_s=config.pipeline.decision.ttc_threshold_s,
+        image_width_px=config.camera.width_px, title=title,
+    )
+
+
+def summary_lines(result: FlightResult) -> list[str]:
+    sc = result.scenario
+    offset = sc.lateral_offset_m(sc.poles[0])
+    lines = [
+        f"scenario: {sc.label} ({sc.kind}), scene {sc.scene}, speed {sc.cruise_speed_mps:.2f} m/s, "
+        f"pole offset {offset:+.2f} m, seed {sc.seed}",
+        f"verdict: {result.verdict}",
+        f"min distance to pole surface: {result.min_distance_m:.3f} m (contact below {0.5 * sc.vehicle_width_m:.2f} m)",
+        f"flight: {result.flight_s:.2f} s simulated in {result.wall_s:.2f} s wall ({result.end_reason})",
+        "timeline:",
+        *("  " + line for line in result.timeline_lines()),
+    ]
+    return lines
+
+
+# ----- CLI ---------------------------------------------------------------------------------------------------------
+def add_arguments(parser) -> None:
+    parser.add_argument("--config", help="config file (TOML); default: built-in defaults")
+    parser.add_argument("--fast", action="store_true", help="virtual time: step world and flight code deterministically")
+    parser.add_argument("--out", default="out/sim", help="output directory (PNG, recordings, campaign CSV)")
+    parser.add_argument("--scene", help="scene name or path (default: sim.scenario.scene)")
+    parser.add_argument("--offset", type=float, default=0.0, help="pole offset from the course, m (+ = left)")
+    parser.add_argument("--seed", type=int, help="seed (default: sim.seed)")
+    parser.add_argument("--record", metavar="FILE", help="write a replayable recording (.npz)")
+    parser.add_argument("--trials", type=int, default=0, help="randomised campaign of N trials instead of one flight")
+    parser.add_argument("--jobs", type=int, default=1, help="campaign worker processes")
+    parser.add_argument("--low-texture", action="store_true", help="campaign on the low-texture pole scene")
+    parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
+
+
+def _config(args) -> FaithpilotConfig:
+    config = load_config(args.config)
+    if args.scene:
+        scenario_settings = config.sim.scenario.model_copy(update={"scene": args.scene})
+        config = config.model_copy(update={"sim": config.sim.model_copy(update={"scenario": scenario_settings})})
+    return config
+
+
+def run(args) -> int:
+    from faithpilot.logs import configure_logging
+
+    try:
+        config = _config(args)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    configure_logging("console", "warning")
+    seed = config.sim.seed if args.seed is None else args.seed
+    out = Path(args.out)
+    if args.trials:
+        from faithpilot.sim.campaign import run_campaign_cli
+
+        return run_campaign_cli(config, args.trials, args.jobs, seed, args.low_texture, out)
+    settings = config.sim.scenario
+    scenario = offset_scenario(settings, args.offset, seed) if args.offset else default_scenario(settings, seed)
+    result = fly_virtual(scenario, config, keep_inputs=bool(args.record))
+    for line in summary_lines(result):
+        print(line)
+    if not args.no_plot:
+        print(f"plot: {write_plot(result, config, out / 'flight.png')}")
+    if args.record:
+        path = result.recorder.save(args.record, result.transitions, result.states)
+        print(f"recording: {path}")
+    return 0
