@@ -83,6 +83,28 @@ def test_override_applies_only_with_box_active_and_is_handed_back_after_release(
     assert 0.8 < handed_back_s < 1.3  # ~0.9 s
 
 
+def test_iNav_hands_back_when_faithpilot_dies():
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_ON)
+        twin.start()
+        link = _msp_link(twin)
+        task = asyncio.create_task(link.run())
+        try:
+            await link.send_rc(RcFrame(throttle_us=1420))
+            assert await wait_until(lambda: twin.flying.throttle_us == 1420, 2.0)
+            task.cancel()  # the companion process stops: no release(), the port just goes quiet
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            died_at = time.monotonic()
+            assert await wait_until(lambda: twin.flying.throttle_us == 1100, 2.0)
+            return time.monotonic() - died_at
+        finally:
+            twin.close()
+
+    assert 0.8 < asyncio.run(main()) < 1.3
+
+
 def test_telemetry_armed_attitude_rates_rc():
     async def main():
         twin = InavTwin("msp")

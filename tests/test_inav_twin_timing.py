@@ -103,7 +103,8 @@ def test_msp_override_only_with_box_and_only_masked_channels(msp_twin):
     twin.set_pilot(_pilot(box_us=2000))
     _set_raw_rc(twin, clock, ours, 0, clock.t + 1.0)
     assert twin.override_active
-    assert (twin.flying.roll_us, twin.flying.pitch_us, twin.flying.throttle_us, twin.flying.yaw_us) == (1700, 1300, 1450, 1600)
+    flight = (twin.flying.roll_us, twin.flying.pitch_us, twin.flying.throttle_us, twin.flying.yaw_us)
+    assert flight == (1700, 1300, 1450, 1600)
     # AUX1 (arm) and AUX2 (the box's own channel) stay the pilot's; AUX3 is masked in and overridden.
     assert twin.flying.aux_us[:3] == (1000, 2000, 1900)
     assert [c.name for c in twin.commands][-1] == msp.MSP_SET_RAW_RC

@@ -93,8 +93,10 @@ def test_release_passes_the_pilots_crsf_channels_through_unchanged():
                 assert await wait_until(lambda: inav.flying.throttle_us == 1450, 0.5)
                 assert inav.flying.channel_us(5) == 2000  # still armed: the pilot's arm switch passes through
                 assert inav.armed
+                radio.silent = True  # no new pilot frame: release() itself must hand the latest one over
                 await link.release()
                 assert await wait_until(lambda: inav.flying == pilot, 0.5)
+                radio.silent = False
                 radio.signal_loss(True)  # pilot's radio silent while released: nothing is sent, iNav failsafes
                 assert await wait_until(lambda: inav.failsafe, 1.5)
                 return link.pilot_frames_forwarded

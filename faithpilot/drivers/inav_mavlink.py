@@ -16,7 +16,7 @@ import structlog
 from pymavlink.dialects.v20 import common as mavlink
 
 from faithpilot.drivers.channels import RcFrame, from_internal, to_wire
-from faithpilot.drivers.fc_link import SerialFcLinkBase, Telemetry
+from faithpilot.drivers.fc_link import SerialFcLinkBase, Telemetry, monotonic_us
 from faithpilot.drivers.mavlink_codec import (
     MAV_MODE_FLAG_SAFETY_ARMED, STREAMS, MavlinkCodec, rc_channels_values, rc_override_fields,
 )
@@ -29,6 +29,8 @@ FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 #: Arm value sent before the pilot's receiver was ever heard: disarmed.
 ARM_OFF_US = 1000
 HEARTBEAT_PERIOD_S = 1.0
+#: On release, the pilot's latest frame is sent at once only if younger than this (iNav's own RX timeout), µs.
+PILOT_FRESH_US = 100_000
 #: Stream requests are repeated this often until telemetry flows (iNav may boot after us, requests are best effort).
 REQUEST_RETRY_S = 2.0
 
@@ -53,6 +55,7 @@ class MavlinkLink(SerialFcLinkBase):
         self.codec = MavlinkCodec(settings.mavlink_system_id, settings.mavlink_component_id, name)
         self._frame: RcFrame | None = None  # None: released, the pilot's channels pass through
         self._pilot: RcFrame | None = None
+        self._pilot_t_us = 0
         self._heartbeat = None
         self._attitude = None
         self._rc: RcFrame | None = None
@@ -74,6 +77,8 @@ class MavlinkLink(SerialFcLinkBase):
         if self._frame is not None:
             log.info("mavlink_rc_released", link=self.name, pilot_frame=self._pilot is not None)
         self._frame = None
+        if self._pilot is not None and monotonic_us() - self._pilot_t_us < PILOT_FRESH_US:
+            self._forward(self._pilot)  # hand over now rather than at the pilot's next frame
 
     @property
     def telemetry(self) -> Telemetry | None:
@@ -81,13 +86,16 @@ class MavlinkLink(SerialFcLinkBase):
 
     def on_pilot_frame(self, t_us: int, frame: RcFrame) -> None:
         """A CRC-valid frame from the pilot's CRSF receiver (`CrsfReceiver.on_frame`); forwarded at once while
-        released. `t_us` is its receive time (unused here; the signature matches the receiver's callback)."""
+        released. `t_us` is its receive time (host monotonic µs)."""
         self._pilot = frame
+        self._pilot_t_us = t_us
         if self._frame is None:
-            data = self._override(to_wire(frame, self._pilot_channels))
-            if self._write(data):
-                self.rc_frames_sent += 1
-                self.pilot_frames_forwarded += 1
+            self._forward(frame)
+
+    def _forward(self, frame: RcFrame) -> None:
+        if self._write(self._override(to_wire(frame, self._pilot_channels))):
+            self.rc_frames_sent += 1
+            self.pilot_frames_forwarded += 1
 
     # ----- sending ------------------------------------------------------------------------------------------------
     def _override(self, wire_us: list[int]) -> bytes:

@@ -171,11 +171,12 @@ class MspLink(SerialFcLinkBase):
             if att is not None else (nan, nan, nan)
         )
         p, q, r = (math.radians(v) for v in imu.gyro_dps) if imu is not None else (nan, nan, nan)
+        failsafe = status.box_active(self._failsafe_bit) or bool(status.arming_flags & msp.ARMING_FLAG_FAILSAFE_SYSTEM)
         return Telemetry(
             t_us=self._last_rx_us,
             armed=status.armed,
             override_mode_active=status.box_active(self._override_bit),
-            failsafe=status.box_active(self._failsafe_bit) or bool(status.arming_flags & msp.ARMING_FLAG_FAILSAFE_SYSTEM),
+            failsafe=failsafe,
             roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
             p_radps=p, q_radps=q, r_radps=r,
             rc=self._rc,

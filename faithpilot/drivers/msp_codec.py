@@ -336,7 +336,8 @@ _STATUS_HEAD = struct.Struct("<HHHHBI")  # 13 bytes
 
 def encode_inav_status(status: InavStatus) -> bytes:
     if status.box_mask_bytes % 4 or status.box_mask >> (8 * status.box_mask_bytes):
-        raise LocalProtocolError(f"MSP2_INAV_STATUS: box mask does not fit {status.box_mask_bytes} bytes (a multiple of 4)")
+        raise LocalProtocolError(
+            f"MSP2_INAV_STATUS: box mask does not fit {status.box_mask_bytes} bytes (a multiple of 4)")
     try:
         head = _STATUS_HEAD.pack(status.cycle_time_us, status.i2c_errors, status.sensor_status,
                                  status.system_load_pct, status.profiles, status.arming_flags)

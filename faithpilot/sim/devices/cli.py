@@ -38,7 +38,8 @@ def pilot_frame(backend: str, pilot_flies: bool, armed: bool, switch_channel: in
     """Sticks centred, throttle low, the arm switch and the pilot's override switch set.
 
     The switch means opposite things per backend: the twin's MSP RC OVERRIDE box is active (companion may fly)
-    above 1700 µs, while on the MAVLink path the pilot takes over above drivers.channels.override_switch_pilot_above_us.
+    above 1700 µs, while on the MAVLink path the pilot takes over above
+    drivers.channels.override_switch_pilot_above_us.
     """
     aux = [1000] * 12
     aux[0] = 2000 if armed else 1000
@@ -83,7 +84,8 @@ async def serve(args: argparse.Namespace) -> None:
     if crsf is not None:
         print(f"CRSF receiver : {crsf.path}")
     print(f"TFMini        : {tfmini_path or '(not available)'}")
-    print("\n# config snippet\n" + config_snippet(args.fc_backend, inav.path, crsf and crsf.path, tfmini_path), flush=True)
+    snippet = config_snippet(args.fc_backend, inav.path, crsf.path if crsf else None, tfmini_path)
+    print("\n# config snippet\n" + snippet, flush=True)
     loop = asyncio.get_running_loop()
     end = None if args.duration_s is None else loop.time() + args.duration_s
     try:

@@ -403,7 +403,9 @@ class InavTwin(PtyDevice):
         return msp.MspRawImu(acc, gyro)  # type: ignore[arg-type]
 
     def _status(self) -> msp.InavStatus:
-        flags = (msp.ARMING_FLAG_ARMED if self.armed else 0) | (msp.ARMING_FLAG_WAS_EVER_ARMED if self.was_ever_armed else 0)
+        flags = msp.ARMING_FLAG_ARMED if self.armed else 0
+        if self.was_ever_armed:
+            flags |= msp.ARMING_FLAG_WAS_EVER_ARMED
         if self.failsafe:
             flags |= msp.ARMING_FLAG_FAILSAFE_SYSTEM
         active = {0: self.armed, 1: True, msp.BOX_ID_FAILSAFE: self.failsafe,
@@ -415,7 +417,8 @@ class InavTwin(PtyDevice):
     def _handle_mavlink(self, message) -> None:
         kind = message.get_type()
         if kind == "RC_CHANNELS_OVERRIDE":
-            if message.target_system != self.system_id or message.target_component not in (0, mavlink.MAV_COMP_ID_AUTOPILOT1):
+            ours = (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
+            if message.target_system != self.system_id or message.target_component not in ours:
                 return
             for i, v in enumerate(rc_override_values(message)):
                 if v is not None:
