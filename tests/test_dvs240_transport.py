@@ -255,3 +255,30 @@ def test_handoff_drops_the_oldest_when_the_loop_lags(monkeypatch):
     asyncio.run(main())
     assert len(delivered) == 1 and list(delivered[0]["t_us"]) == [3] * 4 + [4] * 4  # newest kept, coalesced
     assert DROPS["dvs240.loop_backlog_events"] == before + 12
+
+
+def test_words_pushed_before_the_first_start_keep_the_time_base():
+    fake = FakeDvs240Backend()
+    fake.push(make_events([5, 100_000], [1, 2], [1, 1], [1, 1]))  # before the host even opened the camera
+
+    async def main():
+        async with Harness(fake) as h:
+            fake.push(make_events([200_000], [3], [1], [1]))
+            await h.until(lambda: len(h.all_events()) == 3)
+            return h
+
+    h = asyncio.run(main())
+    assert list(h.all_events()["t_us"]) == [5, 100_000, 200_000]
+
+
+def test_a_host_restart_gets_a_fresh_stream():
+    fake = FakeDvs240Backend()
+
+    async def session(t_us):
+        async with Harness(fake) as h:
+            fake.push(make_events([t_us], [1], [1], [1]))
+            await h.until(lambda: len(h.all_events()) == 1)
+            return int(h.all_events()["t_us"][0])
+
+    assert asyncio.run(session(70_000)) == 70_000
+    assert asyncio.run(session(90_000)) == 90_000  # a new decoder, and the words begin again from zero

@@ -2,7 +2,9 @@
 
 It answers the descriptors and string descriptors, keeps the FPGA registers (SYSINFO and the other read-only ones
 preset like a DAVIS240C with logic 18), records every control transfer with its monotonic time, and streams FX3
-words through `bulk_read` while MUX RUN and USB RUN are set. Data comes from `push(events, imu)` (thread-safe, for
+words through `bulk_read` while MUX RUN and USB RUN are set. Words pushed before the first start after power-on
+are kept (a stream encoded from t = 0 reaches a fresh decoder whole); a later restart by the host drops what is
+buffered and restarts the encoder, because the host's new decoder starts from zero. Data comes from `push(events, imu)` (thread-safe, for
 the closed-loop simulator), `push_bytes(raw)` (hand-made streams) or a recording played by `from_arrays`.
 `unplug()` / `replug()` make the device vanish and return, failing calls as libusb does (LIBUSB_ERROR_NO_DEVICE).
 Facts: hardware_protocols.md §A, §E.
@@ -105,6 +107,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
         self._present = True
         self._generation = 0
         self._configuration = 0
+        self._started_since_plug = False
         self._playback: _Playback | None = None
 
     # ------------------------------------------------------------------ simulation controls
@@ -141,6 +144,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
             self._present = True
             self._generation += 1
             self._configuration = 0
+            self._started_since_plug = False
             self.registers = dict(self._power_on)
             self._buffer.clear()
             self.encoder.reset()
@@ -174,9 +178,12 @@ class FakeDvs240Backend(usb.backend.IBackend):
     def _write_register(self, module: int, param: int, value: int) -> None:
         key = (module, param)
         if key == (codec.MUX, codec.MUX_TIMESTAMP_RUN) and value and not self.registers.get(key):
-            # the device clock (re)starts: stale data goes, and the stream starts afresh like a new decoder
-            self._buffer.clear()
-            self.encoder.reset()
+            if self._started_since_plug:
+                # a host restarting the stream has a fresh decoder: drop stale data and start the words afresh
+                self._buffer.clear()
+                self.encoder.reset()
+            # the first start keeps what was pushed since power-on, so a stream encoded from t = 0 stays whole
+            self._started_since_plug = True
             if self._playback is not None:
                 self._playback.restart()
         self.registers[key] = value
