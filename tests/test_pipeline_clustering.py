@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from faithpilot.pipeline.clustering import cluster
+from faithpilot.pipeline.clustering import cluster, core_labels_within_eps
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles
 from faithpilot.pipeline.settings import ClusteringSettings
 from faithpilot.types import FLOW_DTYPE, make_flow
@@ -156,3 +156,26 @@ def test_property_cluster_and_obstacles_never_raise(rows, same, min_samples):
     assert labels.shape == flow.shape and (labels >= -1).all()
     assert obs["size"].sum() == (labels >= 0).sum()
     assert (np.diff(obs["mean_ttc_s"][np.isfinite(obs["mean_ttc_s"])]) >= 0).all()
+
+
+def _brute_core_labels(points, cores, labels, eps):
+    d2 = ((points[:, None, :] - cores[None, :, :]) ** 2).sum(axis=2)
+    within = d2 <= eps * eps
+    return within, np.where(within.any(axis=1), 0, -1)
+
+
+@pytest.mark.parametrize("z_scale", [1.0, 1e7])  # 1e7: the grid widens its TTC cells to stay bounded
+def test_core_assignment_matches_brute_force(z_scale):
+    rng = np.random.default_rng(8)
+    cores = rng.uniform(0, 1, (300, 3)) * [1, 1, z_scale]
+    cores[:150, 2] = rng.uniform(0, 1, 150)  # a dense slab too, so both sparse and crowded cells occur
+    points = rng.uniform(-0.3, 1.3, (2000, 3)) * [1, 1, 1]
+    labels = rng.integers(0, 5, 300)
+    got = core_labels_within_eps(points, cores, labels, 0.1)
+    within, expect_noise = _brute_core_labels(points, cores, labels, 0.1)
+    assert ((got == -1) == (expect_noise == -1)).all()
+    hit = np.flatnonzero(got >= 0)
+    assert hit.size > 100
+    # Each assigned label belongs to some core within eps of the point.
+    assert all(got[i] in labels[within[i]] for i in hit)
+    assert (core_labels_within_eps(points, cores[:0], labels[:0], 0.1) == -1).all()

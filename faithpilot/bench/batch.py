@@ -12,6 +12,7 @@ a fronto-parallel plane with a checkerboard texture, so each raw pixel's events 
 from __future__ import annotations
 
 import argparse
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -164,18 +165,22 @@ def run(args: argparse.Namespace) -> int:
     # fit (a 5x5 patch then straddles checker corners), so the cell stays at 6 px.
     n_total = args.warmup + args.batches
     end_us = n_total * batch_us
-    scene = ApproachScene(speed_mps=3.0, pole_depth_m=3.0, wall_left_depth_m=4.0, wall_right_depth_m=6.0, cell_px=6.0)
+    scene = ApproachScene(speed_mps=3.0, pole_depth_m=3.0, wall_left_depth_m=3.3, wall_right_depth_m=4.5, cell_px=6.0)
     n_probe = approach_events(camera, scene, end_us - batch_us, end_us).size
-    max_speed_mps = 0.8 * scene.pole_depth_m / (end_us * 1e-6)
+    max_speed_mps = 0.85 * scene.pole_depth_m / (end_us * 1e-6)
     scene = replace(scene, speed_mps=min(max_speed_mps, scene.speed_mps * args.events / max(n_probe, 1)))
     events = approach_events(camera, scene, 0, end_us, jitter_us=20.0, seed=args.seed)
     imu = still_imu(0, end_us)
 
     state = PipelineState.create(config)
-    rows, sizes = [], []
+    rows, sizes, cpu_s = [], [], []
     for i, (t, batch) in enumerate(batches(events, 0, end_us, batch_us)):
-        result = run_batch(batch, imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)], state, config)
+        imu_batch = imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)]
+        cpu0 = time.process_time()
+        result = run_batch(batch, imu_batch, state, config)
         if i >= args.warmup:
+            # CPU time beside wall time: on a shared machine the wall clock also counts other processes' turns.
+            cpu_s.append(time.process_time() - cpu0)
             rows.append(result.stage_times_s)
             sizes.append((result.events_in, result.events_kept, result.flow.size, int((result.labels >= 0).sum()),
                           result.obstacles.size))
@@ -191,7 +196,9 @@ def run(args: argparse.Namespace) -> int:
     for stage in (*STAGES, "total"):
         ms = np.array([r[stage] for r in rows]) * 1e3
         print(f"{stage:<12} {np.median(ms):>10.3f} {ms.max():>10.3f}")
+    cpu_ms = np.array(cpu_s) * 1e3
+    print(f"{'total CPU':<12} {np.median(cpu_ms):>10.3f} {cpu_ms.max():>10.3f}")
     total_ms = float(np.median([r["total"] for r in rows]) * 1e3)
     verdict = "met" if total_ms <= TARGET_TOTAL_MS else "NOT met"
-    print(f"target: total <= {TARGET_TOTAL_MS:g} ms per batch: {verdict} ({total_ms:.2f} ms)")
+    print(f"target: total <= {TARGET_TOTAL_MS:g} ms per batch (wall, median): {verdict} ({total_ms:.2f} ms)")
     return 0

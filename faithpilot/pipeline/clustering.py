@@ -8,13 +8,83 @@ DBSCAN is the textbook one (border points join their cluster).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
+from faithpilot.jit import njit
 from faithpilot.pipeline.settings import ClusteringSettings
 from faithpilot.types import FLOW_DTYPE
 
 NOISE = -1
+#: Upper bound on the cells of the core-point grid; beyond it the cells grow along the TTC axis (still >= eps).
+_MAX_GRID_CELLS = 1 << 20
+
+
+#: The 27 cell offsets of a query's neighbourhood, its own cell first (most hits are there).
+_OFFSETS = np.array(sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)),
+                           key=lambda o: o != (0, 0, 0)), dtype=np.int64)
+
+
+@njit
+def _core_within_eps_kernel(points, cores, core_labels, eps, cell, offsets, out):
+    """out[i] = the label of a core point within eps of points[i] (the first found, own cell first), else NOISE.
+
+    DBSCAN itself gives a border point the cluster of whichever core reaches it first, so any core within eps is a
+    valid answer. Cores are bucketed in a dense grid of cells at least eps wide per axis: 27 cells cover the ball.
+    """
+    n_cores = cores.shape[0]
+    lo = np.empty(3)
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        lo[a] = cores[:, a].min()
+        dims[a] = np.int64((cores[:, a].max() - lo[a]) / cell[a]) + 1
+    key = np.empty(n_cores, dtype=np.int64)
+    for j in range(n_cores):
+        c0 = np.int64((cores[j, 0] - lo[0]) / cell[0])
+        c1 = np.int64((cores[j, 1] - lo[1]) / cell[1])
+        c2 = np.int64((cores[j, 2] - lo[2]) / cell[2])
+        key[j] = (c0 * dims[1] + c1) * dims[2] + c2
+    order = np.argsort(key)
+    start = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.int64)
+    for j in range(n_cores):
+        start[key[j] + 1] += 1
+    for k in range(1, start.shape[0]):
+        start[k] += start[k - 1]
+    eps2 = eps * eps
+    for i in range(points.shape[0]):
+        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+        q0 = np.int64(np.floor((p0 - lo[0]) / cell[0]))
+        q1 = np.int64(np.floor((p1 - lo[1]) / cell[1]))
+        q2 = np.int64(np.floor((p2 - lo[2]) / cell[2]))
+        label = -1
+        for o in range(offsets.shape[0]):
+            c0, c1, c2 = q0 + offsets[o, 0], q1 + offsets[o, 1], q2 + offsets[o, 2]
+            if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
+                continue
+            k = (c0 * dims[1] + c1) * dims[2] + c2
+            for m in range(start[k], start[k + 1]):
+                j = order[m]
+                d0, d1, d2 = p0 - cores[j, 0], p1 - cores[j, 1], p2 - cores[j, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                    label = core_labels[j]
+                    break
+            if label >= 0:
+                break
+        out[i] = label
+
+
+def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: np.ndarray, eps: float) -> np.ndarray:
+    """For every point the label of a core point within eps (Euclidean, inclusive), NOISE where there is none."""
+    out = np.full(points.shape[0], NOISE, dtype=np.int64)
+    if cores.shape[0] == 0 or points.shape[0] == 0:
+        return out
+    cell = np.full(3, float(eps))
+    extent = cores.max(axis=0) - cores.min(axis=0)
+    plane_cells = np.prod(extent[:2] // eps + 1)
+    # Widen the TTC-axis cells (never below eps, so 27 cells still cover the eps-ball) to bound the grid's size.
+    cell[2] = max(eps, extent[2] / max(_MAX_GRID_CELLS // plane_cells - 1, 1))
+    _core_within_eps_kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(cores, dtype=np.float64),
+                            np.ascontiguousarray(core_labels, dtype=np.int64), float(eps), cell, _OFFSETS, out)
+    return out
 
 
 def _candidates(flow: np.ndarray, ttc_s: np.ndarray, magnitude_outlier_std: float) -> np.ndarray:
@@ -51,8 +121,8 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
     """int64 cluster label per flow vector, 0..K-1, or -1 (noise, excluded TTC, magnitude outlier).
 
     DBSCAN runs on an even stride of at most settings.max_points candidates, so its cost stays bounded, with
-    min_samples scaled by the sampled fraction; every other candidate takes the label of its nearest sampled core
-    point if that lies within eps, as a border point would.
+    min_samples scaled by the sampled fraction; every other candidate takes the label of a sampled core point within
+    eps, as a border point would (NOISE if there is none).
     """
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
     _validate(flow, ttc_s, width_px, height_px)
@@ -70,12 +140,7 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
         labels[idx] = db.labels_
         return labels
     core = db.core_sample_indices_
-    if core.size == 0:
-        return labels
-    dist, nearest = cKDTree(sample[core]).query(points, k=1, distance_upper_bound=settings.eps)
-    hit = np.isfinite(dist)
-    sub_labels = np.full(idx.size, NOISE, dtype=np.int64)
-    sub_labels[hit] = db.labels_[core[nearest[hit]]]
+    sub_labels = core_labels_within_eps(points, sample[core], db.labels_[core], settings.eps)
     # Sampled points keep DBSCAN's own verdict (a sampled border point may be nearer another cluster's core).
     sub_labels[::stride] = db.labels_
     labels[idx] = sub_labels
