@@ -6,7 +6,7 @@ import pytest
 from faithpilot.bench.synthetic_flow import NOISE_FREE, FlowNoise, foe_px, make_field
 from faithpilot.camera import CameraModel
 from faithpilot.pipeline.foe import estimate, estimate_flow
-from faithpilot.pipeline.foe.faith import _faith_kernel, splitmix64
+from faithpilot.pipeline.foe.faith import _faith_kernel, draw_below
 from faithpilot.pipeline.foe.geometry import clean_vectors, feasible_region_bbox
 from faithpilot.pipeline.settings import FoeSettings
 
@@ -47,7 +47,7 @@ def _naive_faith(x, y, u, v, width, height, iterations, max_failures, tol, seed)
         points = [(0.0, 0.0), (0.0, height), (width, height), (width, 0.0)]
         drawn, stop_cnt, stop, empty = 0, 0, False, False
         while not stop:
-            pick = drawn + int(splitmix64(state) % np.uint64(x.size - drawn))
+            pick = drawn + int(draw_below(state, x.size - drawn))
             order[pick], order[drawn] = order[drawn], order[pick]
             new = rules[order[drawn]]
             drawn += 1

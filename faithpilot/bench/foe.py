@@ -1,8 +1,9 @@
 """`faithpilot bench foe`: the four FOE estimators on synthetic normal flow with a known FOE (the paper's Table I).
 
 Every method sees the identical field per trial. Course error: the angle between the true and the estimated ray
-through the pinhole model. Time: wall-clock of the public call per 1000 vectors, after a warm-up (numba compiled),
-as the median and the minimum over trials (the minimum is the figure least disturbed by other processes).
+through the pinhole model. Time: CPU time of this thread (one core) for the call, cleaning included, per 1000
+vectors, after a warm-up (numba compiled), as the median and the minimum over trials; CPU time rather than wall
+time so that other processes on the machine do not count.
 `--kalman` runs FAITH along a time series of fields from a swaying course, with and without the FoeTracker.
 `--rendered` hands over to faithpilot.bench.foe_rendered (event-camera simulation through the real pipeline).
 """
@@ -71,28 +72,28 @@ def _settings(args) -> dict[str, FoeSettings]:
 def _run_scene(scene: str, args, camera: CameraModel, settings: dict[str, FoeSettings], writer) -> dict[str, Tally]:
     rng = np.random.default_rng([args.seed, SCENES.index(scene)])
     noise = FlowNoise(args.noise_deg, args.magnitude_noise, args.outliers)
+    fields = [make_field(rng, camera, scene, rng.uniform(-30.0, 30.0), rng.uniform(-10.0, 10.0), args.vectors, noise)
+              for _ in range(args.trials)]
     tallies = {row: Tally() for row in ROWS}
-    for trial in range(args.trials):
-        course_deg = rng.uniform(-30.0, 30.0)
-        elevation_deg = rng.uniform(-10.0, 10.0)
-        fld = make_field(rng, camera, scene, course_deg, elevation_deg, args.vectors, noise)
-        for row in ROWS:
-            # Clean inside the timed call's scope too: the public path does it on every batch.
-            start = time.perf_counter()
+    # Method by method over the same fields, so each one's timing runs with its own code and data warm.
+    for row in ROWS:
+        tally = tallies[row]
+        for trial, fld in enumerate(fields):
+            # Cleaning is timed too: the public path does it on every batch.
+            start_ns = time.thread_time_ns()
             vec = clean_vectors(fld.flow["x"], fld.flow["y"], fld.flow["u"], fld.flow["v"])
             result = estimate_vectors(vec, settings[row], args.seed * 100_003 + trial)
-            elapsed_s = time.perf_counter() - start
+            elapsed_s = (time.thread_time_ns() - start_ns) * 1e-9
             error = float(course_error_deg(camera, result.x_px, result.y_px, fld.foe_x_px, fld.foe_y_px))
-            tally = tallies[row]
             tally.errors_deg.append(error)
             tally.ms_per_1000.append(elapsed_s * 1e3 / max(result.n_vectors, 1) * 1000.0)
             tally.failures += error > args.fail_deg
             tally.low_confidence += result.low_confidence
             if writer is not None:
-                writer.writerow([scene, row, trial, f"{course_deg:.3f}", f"{elevation_deg:.3f}", f"{fld.foe_x_px:.3f}",
-                                 f"{fld.foe_y_px:.3f}", f"{result.x_px:.3f}", f"{result.y_px:.3f}", f"{error:.4f}",
-                                 result.bounded, result.side or "", result.low_confidence, result.n_vectors,
-                                 f"{tally.ms_per_1000[-1]:.5f}"])
+                writer.writerow([scene, row, trial, f"{fld.course_deg:.3f}", f"{fld.elevation_deg:.3f}",
+                                 f"{fld.foe_x_px:.3f}", f"{fld.foe_y_px:.3f}", f"{result.x_px:.3f}",
+                                 f"{result.y_px:.3f}", f"{error:.4f}", result.bounded, result.side or "",
+                                 result.low_confidence, result.n_vectors, f"{tally.ms_per_1000[-1]:.5f}"])
     return tallies
 
 
@@ -108,7 +109,7 @@ def print_table(results: dict[str, dict[str, Tally]], args) -> None:
           f"direction noise {args.noise_deg}°, speed noise {args.magnitude_noise:.0%}, outliers {args.outliers:.0%}, "
           f"FAITH {args.iterations} iterations, seed {args.seed}")
     header = (f"{'scene':<12} {'method':<15} {'course error °':>16} {'median °':>9} {'fail>' + format(args.fail_deg, 'g') + '°':>9} "
-              f"{'low conf':>8} {'ms/1000 vec':>12} {'(min)':>7}   {'paper °':>11}")
+              f"{'low conf':>8} {'CPU ms/1000':>12} {'(min)':>7}   {'paper °':>11}")
     print(header)
     print("-" * len(header))
     for scene, tallies in results.items():

@@ -45,18 +45,18 @@ class FoeResult:
     n_vectors: int
 
 
-def _run_method(method: str, vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float,
+def _run_method(method: str, vec: Vectors, seed: int | None, width_px: float, height_px: float,
                 settings: FoeSettings, memory: HalfplaneMemory | None, t_us: int | None) -> Estimate:
     if method == "faith":
-        return faith(vec, rng, width_px, height_px, iterations=settings.iterations,
+        return faith(vec, seed, width_px, height_px, iterations=settings.iterations,
                      max_failures=settings.max_failures, tolerance=settings.tolerance)
     if method == "nesw":
-        return nesw(vec, rng, width_px, height_px)
+        return nesw(vec, width_px, height_px)
     if method == "intersections":
-        return intersections(vec, rng, width_px, height_px, iterations=settings.intersection_iterations,
+        return intersections(vec, seed, width_px, height_px, iterations=settings.intersection_iterations,
                              threshold_px=settings.intersection_threshold_px)
     if method == "halfplanes":
-        return halfplanes(vec, rng, width_px, height_px, decay_s=settings.halfplane_decay_s, memory=memory, t_us=t_us)
+        return halfplanes(vec, width_px, height_px, decay_s=settings.halfplane_decay_s, memory=memory, t_us=t_us)
     raise ValueError(f"unknown FOE method {method!r}; choose one of {', '.join(METHODS)}")
 
 
@@ -66,12 +66,11 @@ def estimate_vectors(vec: Vectors, settings: FoeSettings, seed: int | None, widt
     """The estimator named by settings.method on already-cleaned vectors, with the fallback applied."""
     if not (width_px > 0 and height_px > 0):
         raise ValueError(f"image size must be positive, got {width_px} x {height_px} px")
-    rng = np.random.default_rng(seed)
     method = settings.method
-    est = _run_method(method, vec, rng, width_px, height_px, settings, memory, t_us)
+    est = _run_method(method, vec, seed, width_px, height_px, settings, memory, t_us)
     fallback = method == "faith" and est.ok and not est.bounded and settings.fallback_when_unbounded
     if fallback:
-        backup = _run_method("intersections", vec, rng, width_px, height_px, settings, memory, t_us)
+        backup = _run_method("intersections", vec, seed, width_px, height_px, settings, memory, t_us)
         if backup.ok:
             # Keep FAITH's verdict on boundedness and side: it is the better judge of where the course lies.
             est = Estimate(backup.x_px, backup.y_px, est.bounded, est.side)
@@ -83,7 +82,7 @@ def estimate_vectors(vec: Vectors, settings: FoeSettings, seed: int | None, widt
     return FoeResult(
         x_px=float(est.x_px),
         y_px=float(est.y_px),
-        score=support_fraction(vec, est.x_px, est.y_px) if est.ok else 0.0,
+        score=(support_fraction(vec, est.x_px, est.y_px) if est.support is None else est.support) if est.ok else 0.0,
         bounded=est.bounded,
         side=est.side,
         method=method,

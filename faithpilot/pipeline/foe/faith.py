@@ -15,6 +15,8 @@ the on-line line prune and the bounding-box-centre score are the reference's.
 
 from __future__ import annotations
 
+import secrets
+
 import numpy as np
 
 from faithpilot.jit import njit
@@ -40,6 +42,13 @@ def splitmix64(state: np.ndarray) -> np.uint64:
 
 
 @njit
+def draw_below(state: np.ndarray, bound: int) -> int:
+    """A draw in [0, bound) from the high 32 bits of the next splitmix64 output by multiply-shift (no division;
+    the bias is below bound / 2**32)."""
+    return np.int64(((splitmix64(state) >> np.uint64(32)) * np.uint64(bound)) >> np.uint64(32))
+
+
+@njit
 def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px, seed):
     """Returns (ok, score, x_min, x_max, y_min, y_max) of the best iteration's hull points."""
     n = a.size
@@ -58,7 +67,10 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     corners_y = np.array([0.0, height_px, height_px, 0.0])
 
     order = np.arange(n)  # untried vectors are order[drawn:]
-    lines = np.empty(n + 4, dtype=np.int64)
+    # The hull's lines in order (boundaries first, then as added), their coefficients copied for contiguous access.
+    la = np.empty(n + 4)
+    lb = np.empty(n + 4)
+    lc = np.empty(n + 4)
     px = np.empty(64)
     py = np.empty(64)
 
@@ -67,7 +79,9 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     for _ in range(iterations):
         n_lines = 4
         for k in range(4):
-            lines[k] = n + k
+            la[k] = ra[n + k]
+            lb[k] = rb[n + k]
+            lc[k] = rc[n + k]
         n_pts = 4
         px[:4] = corners_x
         py[:4] = corners_y
@@ -76,35 +90,36 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
         stop = False
         pruned_empty = False
         while not stop:
-            pick = drawn + np.int64(splitmix64(state) % np.uint64(n - drawn))
+            pick = drawn + draw_below(state, n - drawn)
             k = order[pick]
             order[pick] = order[drawn]
             order[drawn] = k
             drawn += 1
             if drawn == n:
                 stop = True
+            ka, kb, kc = ra[k], rb[k], rc[k]
 
             # Intersect with every line that existed before this pass; count violations cumulatively.
             illegal_cnt = 0
             added = False
             for o in range(n_lines):
-                h = lines[o]
-                det = ra[h] * rb[k] - rb[h] * ra[k]
+                det = la[o] * kb - lb[o] * ka
                 if abs(det) <= tol_px:
                     illegal_cnt += 1
                     continue
                 inv_det = 1.0 / det
-                ix = (rb[h] * rc[k] - rc[h] * rb[k]) * inv_det
-                iy = (rc[h] * ra[k] - ra[h] * rc[k]) * inv_det
+                ix = (lb[o] * kc - lc[o] * kb) * inv_det
+                iy = (lc[o] * ka - la[o] * kc) * inv_det
                 violations = 0
                 for w in range(n_lines):
-                    r = lines[w]
-                    if ra[r] * ix + rb[r] * iy + rc[r] > tol_px:
+                    if la[w] * ix + lb[w] * iy + lc[w] > tol_px:
                         violations += 1
                 illegal_cnt += violations
                 if violations == 0:
                     if not added:
-                        lines[n_lines] = k
+                        la[n_lines] = ka
+                        lb[n_lines] = kb
+                        lc[n_lines] = kc
                         n_lines += 1
                         added = True
                     if n_pts == px.size:
@@ -120,10 +135,10 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
                         stop = True
 
             # Drop the points outside the newest surviving rule.
-            r = lines[n_lines - 1]
+            na, nb, nc = la[n_lines - 1], lb[n_lines - 1], lc[n_lines - 1]
             kept = 0
             for p in range(n_pts):
-                if ra[r] * px[p] + rb[r] * py[p] + rc[r] <= tol_px:
+                if na * px[p] + nb * py[p] + nc <= tol_px:
                     px[kept] = px[p]
                     py[kept] = py[p]
                     kept += 1
@@ -132,14 +147,15 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
             # Drop the lines (boundaries included) with no hull point on them, keeping the order of the rest.
             kept = 0
             for w in range(n_lines):
-                r = lines[w]
                 on_line = False
                 for p in range(n_pts):
-                    if abs(ra[r] * px[p] + rb[r] * py[p] + rc[r]) < tol_px:
+                    if abs(la[w] * px[p] + lb[w] * py[p] + lc[w]) < tol_px:
                         on_line = True
                         break
                 if on_line:
-                    lines[kept] = r
+                    la[kept] = la[w]
+                    lb[kept] = lb[w]
+                    lc[kept] = lc[w]
                     kept += 1
             n_lines = kept
             if n_lines == 0 or n_pts == 0:
@@ -164,7 +180,7 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     return best_score > 0, best_score, best[0], best[1], best[2], best[3]
 
 
-def faith(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float, *, iterations: int,
+def faith(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, iterations: int,
           max_failures: int, tolerance: float) -> Estimate:
     """FAITH on validated vectors; the estimate is the centre of the best hull's bounding box.
 
@@ -174,9 +190,10 @@ def faith(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: fl
     if vec.n == 0:
         return NO_ESTIMATE
     a, b, c = vec.a, vec.b, vec.c
-    seed = int(rng.integers(0, 2**31 - 1))
-    ok, _, x_min, x_max, y_min, y_max = _faith_kernel(a, b, c, float(width_px), float(height_px), int(iterations),
-                                                      int(max_failures), float(tolerance), seed)
+    # splitmix64 decorrelates consecutive seeds itself, so the caller's seed is the stream's state.
+    state = np.uint64((secrets.randbits(64) if seed is None else seed) % 2**64)
+    ok, score, x_min, x_max, y_min, y_max = _faith_kernel(a, b, c, float(width_px), float(height_px), int(iterations),
+                                                      int(max_failures), float(tolerance), state)
     if not ok:
         return NO_ESTIMATE
     x_px = 0.5 * (x_min + x_max)
@@ -185,4 +202,4 @@ def faith(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: fl
     # ends an iteration after about five vectors, whose hull is open towards some border wherever the FOE is.
     region = feasible_region_bbox(a, b, c, x_px, y_px, float(tolerance), float(width_px), float(height_px))
     side = side_of_touch(*touches_border(*region, width_px, height_px), x_px, y_px, width_px, height_px)
-    return Estimate(x_px, y_px, side is None, side)
+    return Estimate(x_px, y_px, side is None, side, support=score / vec.n)

@@ -8,6 +8,7 @@ are in pixels whatever the flow speed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,13 +42,15 @@ class Vectors:
 
 @dataclass(frozen=True)
 class Estimate:
-    """One estimator's answer before the common fields (score, counts) are attached. `ok` False: no answer."""
+    """One estimator's answer before the common fields are attached. `ok` False: no answer. `support`: the
+    fraction of half-planes holding the answer, when the method counted it already."""
 
     x_px: float
     y_px: float
     bounded: bool
     side: str | None
     ok: bool = True
+    support: float | None = None
 
 
 NO_ESTIMATE = Estimate(np.nan, np.nan, False, None, ok=False)
@@ -55,20 +58,34 @@ NO_ESTIMATE = Estimate(np.nan, np.nan, False, None, ok=False)
 
 @njit
 def _clean_kernel(x, y, u, v):
-    keep = np.empty(x.size, dtype=np.bool_)
-    for i in range(x.size):
-        keep[i] = (np.isfinite(x[i]) and np.isfinite(y[i]) and np.isfinite(u[i]) and np.isfinite(v[i])
-                   and (u[i] != 0.0 or v[i] != 0.0))
-    x, y, u, v = x[keep], y[keep], u[keep], v[keep]
-    speed = np.hypot(u, v)
-    a = u / speed
-    b = v / speed
-    return x, y, u, v, a, b, -(a * x + b * y)
+    """One pass: keep finite non-zero rows, as float64, with their unit-normal half-plane."""
+    n = x.size
+    out = np.empty((7, n))
+    m = 0
+    for i in range(n):
+        xi, yi, ui, vi = float(x[i]), float(y[i]), float(u[i]), float(v[i])
+        if not (np.isfinite(xi) and np.isfinite(yi) and np.isfinite(ui) and np.isfinite(vi)):
+            continue
+        speed = math.hypot(ui, vi)
+        if speed == 0.0 or not np.isfinite(speed):
+            continue
+        out[0, m], out[1, m], out[2, m], out[3, m] = xi, yi, ui, vi
+        out[4, m] = ui / speed
+        out[5, m] = vi / speed
+        out[6, m] = -(out[4, m] * xi + out[5, m] * yi)
+        m += 1
+    return out[:, :m]  # each row stays contiguous
+
+
+def _as_float(col) -> np.ndarray:
+    col = np.asarray(col)
+    # float32 fields of a FLOW_DTYPE batch go in as strided views; anything else becomes float64.
+    return col if col.dtype in (np.float32, np.float64) else col.astype(np.float64)
 
 
 def clean_vectors(x, y, u, v) -> Vectors:
     """Columns -> `Vectors`; drops rows with a non-finite value or a zero flow (they constrain nothing)."""
-    cols = [np.ascontiguousarray(c, dtype=np.float64) for c in (x, y, u, v)]
+    cols = [_as_float(c) for c in (x, y, u, v)]
     for name, col in zip("xyuv", cols):
         if col.ndim != 1:
             raise ValueError(f"FOE input {name} must be one-dimensional, got shape {col.shape}")
@@ -128,8 +145,12 @@ def feasible_region_bbox(a, b, c, x_px, y_px, tol_px, width_px, height_px):
     px[:4] = np.array([0.0, 0.0, width_px, width_px])
     py[:4] = np.array([0.0, height_px, height_px, 0.0])
     n = 4
+    x_min, x_max, y_min, y_max = 0.0, width_px, 0.0, height_px
     for i in range(a.size):
         if a[i] * x_px + b[i] * y_px + c[i] > tol_px:
+            continue
+        # Most half-planes hold the whole bounding box, hence the polygon: one test at its farthest corner.
+        if a[i] * (x_max if a[i] > 0.0 else x_min) + b[i] * (y_max if b[i] > 0.0 else y_min) + c[i] <= 0.0:
             continue
         m = 0
         for k in range(n):
@@ -150,7 +171,8 @@ def feasible_region_bbox(a, b, c, x_px, y_px, tol_px, width_px, height_px):
         px, qx = qx, px
         py, qy = qy, py
         n = m
-    return px[:n].min(), px[:n].max(), py[:n].min(), py[:n].max()
+        x_min, x_max, y_min, y_max = px[:n].min(), px[:n].max(), py[:n].min(), py[:n].max()
+    return x_min, x_max, y_min, y_max
 
 
 def touches_border(x_min: float, x_max: float, y_min: float, y_max: float, width_px: float,

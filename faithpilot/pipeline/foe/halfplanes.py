@@ -66,7 +66,7 @@ def _vote_kernel(x, y, u, v, width, height):
     return out
 
 
-def halfplanes(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float, *, decay_s: float,
+def halfplanes(vec: Vectors, width_px: float, height_px: float, *, decay_s: float,
                memory: HalfplaneMemory | None = None, t_us: int | None = None) -> Estimate:
     """Half-plane map estimate; with a `memory`, earlier calls' votes count, decayed. Unbounded when the peak
     touches the image border."""

@@ -90,15 +90,15 @@ def _intersections_kernel(x, y, dx, dy, first, second, threshold_px):
     return True, best_x, best_y, best_count
 
 
-def intersections(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float, *, iterations: int,
+def intersections(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, iterations: int,
                   threshold_px: float) -> Estimate:
     """Vector-intersection RANSAC; not clamped to the image, so an FOE outside it comes back outside."""
     if vec.n < 2:
         return NO_ESTIMATE
-    speed = np.hypot(vec.u, vec.v)
+    rng = np.random.default_rng(seed)
     first = rng.integers(0, vec.n, size=iterations)
     second = (first + rng.integers(1, vec.n, size=iterations)) % vec.n  # a different vector
-    ok, x_px, y_px, _ = _intersections_kernel(vec.x, vec.y, vec.u / speed, vec.v / speed, first, second,
+    ok, x_px, y_px, _ = _intersections_kernel(vec.x, vec.y, vec.a, vec.b, first, second,
                                               float(threshold_px))
     if not ok:
         return NO_ESTIMATE

@@ -36,7 +36,7 @@ def plateau_centre(scores: np.ndarray) -> tuple[float, bool, bool]:
     return 0.5 * (start + stop), start == 0, stop == scores.size - 1
 
 
-def nesw(vec: Vectors, rng: np.random.Generator, width_px: float, height_px: float) -> Estimate:
+def nesw(vec: Vectors, width_px: float, height_px: float) -> Estimate:
     """NESW estimate; unbounded when the best column or row run reaches the image border."""
     if vec.n == 0:
         return NO_ESTIMATE
