@@ -15,8 +15,8 @@ from faithpilot.pipeline.settings import ClusteringSettings
 from faithpilot.types import FLOW_DTYPE
 
 NOISE = -1
-#: Upper bound on the cells of the core-point grid; beyond it the cells grow along the TTC axis (still >= eps).
-_MAX_GRID_CELLS = 1 << 20
+#: Cells per axis of the core-point grid at most (so at most ~1e6 cells); wider spreads get wider cells.
+_MAX_CELLS_PER_AXIS = 100
 
 
 #: The 27 cell offsets of a query's neighbourhood, its own cell first (most hits are there).
@@ -77,11 +77,8 @@ def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: n
     out = np.full(points.shape[0], NOISE, dtype=np.int64)
     if cores.shape[0] == 0 or points.shape[0] == 0:
         return out
-    cell = np.full(3, float(eps))
-    extent = cores.max(axis=0) - cores.min(axis=0)
-    plane_cells = np.prod(extent[:2] // eps + 1)
-    # Widen the TTC-axis cells (never below eps, so 27 cells still cover the eps-ball) to bound the grid's size.
-    cell[2] = max(eps, extent[2] / max(_MAX_GRID_CELLS // plane_cells - 1, 1))
+    # Cells never narrower than eps, so a query's 27 cells cover its eps-ball; wider only to bound the grid's size.
+    cell = np.maximum(float(eps), (cores.max(axis=0) - cores.min(axis=0)) / (_MAX_CELLS_PER_AXIS - 1))
     _core_within_eps_kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(cores, dtype=np.float64),
                             np.ascontiguousarray(core_labels, dtype=np.int64), float(eps), cell, _OFFSETS, out)
     return out
@@ -141,7 +138,7 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
         return labels
     core = db.core_sample_indices_
     sub_labels = core_labels_within_eps(points, sample[core], db.labels_[core], settings.eps)
-    # Sampled points keep DBSCAN's own verdict (a sampled border point may be nearer another cluster's core).
+    # Sampled points keep DBSCAN's own verdict (a border point reachable from two clusters may differ).
     sub_labels[::stride] = db.labels_
     labels[idx] = sub_labels
     return labels
