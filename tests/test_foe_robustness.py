@@ -48,6 +48,20 @@ def test_all_parallel(method):
 
 
 @pytest.mark.parametrize("method", METHODS)
+def test_rotational_field_with_every_line_through_one_point(method):
+    # Flow perpendicular to (p − Q): every half-plane edge passes through Q, the degenerate case for FAITH's hull.
+    rng = np.random.default_rng(1)
+    angle = rng.uniform(0, 2 * np.pi, 300)
+    radius = rng.uniform(10, 80, 300)
+    x, y = 120 + radius * np.cos(angle), 90 + radius * np.sin(angle)
+    result = estimate(x, y, -(y - 90), x - 120, method=method, seed=0)
+    _check(result)
+    if method == "faith":
+        # Long iterations add a point at Q for every pair of lines: past the hull-point capacity.
+        _check(estimate(x, y, -(y - 90), x - 120, seed=0, max_failures=100, iterations=3))
+
+
+@pytest.mark.parametrize("method", METHODS)
 def test_nan_and_zero_vectors_are_dropped(method):
     x = np.array([np.nan, 10.0, 20.0, 30.0])
     u = np.array([1.0, np.inf, 0.0, 2.0])

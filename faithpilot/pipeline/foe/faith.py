@@ -25,13 +25,6 @@ from faithpilot.pipeline.foe.geometry import (NO_ESTIMATE, Estimate, Vectors, fe
 
 
 @njit
-def _grow(arr: np.ndarray) -> np.ndarray:
-    out = np.empty(arr.size * 2, dtype=arr.dtype)
-    out[: arr.size] = arr
-    return out
-
-
-@njit
 def splitmix64(state: np.ndarray) -> np.uint64:
     """Next output of the splitmix64 generator whose 64-bit state is state[0] (advanced in place)."""
     z = state[0] + np.uint64(0x9E3779B97F4A7C15)
@@ -71,8 +64,12 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     la = np.empty(n + 4)
     lb = np.empty(n + 4)
     lc = np.empty(n + 4)
-    px = np.empty(64)
-    py = np.empty(64)
+    # Hull points stay feasible, so they are vertices of the hull polygon: at most one per line unless many
+    # lines meet in one point (a rotational field). Beyond this capacity points are dropped, as the C++
+    # reference drops them beyond its 1000; a fixed buffer also keeps the hot loop free of reallocation.
+    cap = 2 * (n + 4) + 64
+    px = np.empty(cap)
+    py = np.empty(cap)
 
     best_score = 0
     best = (0.0, 0.0, 0.0, 0.0)
@@ -122,12 +119,10 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
                         lc[n_lines] = kc
                         n_lines += 1
                         added = True
-                    if n_pts == px.size:
-                        px = _grow(px)
-                        py = _grow(py)
-                    px[n_pts] = ix
-                    py[n_pts] = iy
-                    n_pts += 1
+                    if n_pts < cap:
+                        px[n_pts] = ix
+                        py[n_pts] = iy
+                        n_pts += 1
                 # The reference's rule, kept as is: the count is cumulative over this pass's intersections.
                 if illegal_cnt == n_lines:
                     stop_cnt += 1
