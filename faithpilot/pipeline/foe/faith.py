@@ -179,8 +179,9 @@ def faith(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, 
           max_failures: int, tolerance: float) -> Estimate:
     """FAITH on validated vectors; the estimate is the centre of the best hull's bounding box.
 
-    `bounded` is False when that hull still touches the image border (Appendix II: the feasible area is open
-    there, so the course lies outside the field of view), and `side` names the border.
+    `bounded` is False when the feasible area (the image rectangle cut by every half-plane that holds the
+    estimate) reaches the image border: by Appendix II an area left open by the vectors means the course lies
+    outside the field of view; `side` names the border nearest the estimate among those reached.
     """
     if vec.n == 0:
         return NO_ESTIMATE
