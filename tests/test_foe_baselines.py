@@ -81,3 +81,55 @@ def test_halfplane_memory_carries_and_decays():
     estimate(*_cols(first), method="halfplanes", memory=recent, t_us=0)
     both = estimate(*_cols(second), method="halfplanes", memory=recent, t_us=1_000)
     assert both.x_px < b.x_px - 20.0
+
+
+def _naive_intersections(x, y, dx, dy, first, second, threshold_px):
+    """The RANSAC of intersections.py in plain numpy: best pair by inlier count, then least squares on its inliers."""
+    best, best_mask = None, None
+    for i, j in zip(first, second):
+        cross = dx[i] * dy[j] - dy[i] * dx[j]
+        if abs(cross) < 1e-6:
+            continue
+        t_i, t_j = np.linalg.solve([[dx[i], -dx[j]], [dy[i], -dy[j]]], [x[j] - x[i], y[j] - y[i]])
+        if t_i > 0 or t_j > 0:
+            continue
+        f = np.array([x[i] + t_i * dx[i], y[i] + t_i * dy[i]])
+        ox, oy = x - f[0], y - f[1]
+        mask = (np.abs(ox * dy - oy * dx) < threshold_px) & (ox * dx + oy * dy > 0)
+        if best_mask is None or mask.sum() > best_mask.sum():
+            best, best_mask = f, mask
+    normals = np.stack([-dy[best_mask], dx[best_mask]], axis=1)
+    offsets = normals[:, 0] * x[best_mask] + normals[:, 1] * y[best_mask]
+    return np.linalg.lstsq(normals, offsets, rcond=None)[0]
+
+
+def test_intersection_kernel_matches_naive_twin():
+    from faithpilot.pipeline.foe.geometry import clean_vectors
+    from faithpilot.pipeline.foe.intersections import _intersections_kernel
+
+    fld = make_field(np.random.default_rng(8), CAMERA, "dense", 12.0, -3.0, 300, FlowNoise(4.0, 0.1, 0.1),
+                     full_flow=True)
+    vec = clean_vectors(*_cols(fld))
+    rng = np.random.default_rng(9)
+    first = rng.integers(0, vec.n, 60)
+    second = (first + rng.integers(1, vec.n, 60)) % vec.n
+    ok, fx, fy, _ = _intersections_kernel(vec.x, vec.y, vec.a, vec.b, first, second, 5.0)
+    assert ok
+    np.testing.assert_allclose([fx, fy], _naive_intersections(vec.x, vec.y, vec.a, vec.b, first, second, 5.0),
+                               atol=1e-6)
+
+
+def test_feasible_region_matches_a_fine_grid():
+    from faithpilot.pipeline.foe.geometry import feasible_region_bbox
+
+    rng = np.random.default_rng(10)
+    point = np.array([70.0, 60.0])
+    angle = rng.uniform(0, 2 * np.pi, 25)
+    a, b = np.cos(angle), np.sin(angle)
+    c = -(a * point[0] + b * point[1]) - rng.uniform(2, 40, 25)  # every half-plane holds the point
+    a[:3], b[:3], c[:3] = 1.0, 0.0, -10.0  # three that do not (X ≤ 10): they must be ignored
+    gx, gy = np.meshgrid(np.arange(0, 240.01, 0.25), np.arange(0, 180.01, 0.25))
+    holds = a[:, None, None] * gx + b[:, None, None] * gy + c[:, None, None] <= 0
+    inside = holds[3:].all(axis=0)
+    expected = (gx[inside].min(), gx[inside].max(), gy[inside].min(), gy[inside].max())
+    np.testing.assert_allclose(feasible_region_bbox(a, b, c, *point, 1e-9, 240.0, 180.0), expected, atol=0.3)
