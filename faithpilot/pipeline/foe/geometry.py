@@ -66,13 +66,13 @@ def _clean_kernel(x, y, u, v):
         xi, yi, ui, vi = float(x[i]), float(y[i]), float(u[i]), float(v[i])
         if not (np.isfinite(xi) and np.isfinite(yi) and np.isfinite(ui) and np.isfinite(vi)):
             continue
-        speed = math.hypot(ui, vi)
-        if speed == 0.0 or not np.isfinite(speed):
+        speed2 = ui * ui + vi * vi  # overflows (and is dropped) only beyond 1e154 px/s
+        if speed2 == 0.0 or not np.isfinite(speed2):
             continue
+        inv_speed = 1.0 / math.sqrt(speed2)
+        ai, bi = ui * inv_speed, vi * inv_speed
         out[0, m], out[1, m], out[2, m], out[3, m] = xi, yi, ui, vi
-        out[4, m] = ui / speed
-        out[5, m] = vi / speed
-        out[6, m] = -(out[4, m] * xi + out[5, m] * yi)
+        out[4, m], out[5, m], out[6, m] = ai, bi, -(ai * xi + bi * yi)
         m += 1
     return out[:, :m]  # each row stays contiguous
 
@@ -150,7 +150,7 @@ def feasible_region_bbox(a, b, c, x_px, y_px, tol_px, width_px, height_px):
         if a[i] * x_px + b[i] * y_px + c[i] > tol_px:
             continue
         # Most half-planes hold the whole bounding box, hence the polygon: one test at its farthest corner.
-        if a[i] * (x_max if a[i] > 0.0 else x_min) + b[i] * (y_max if b[i] > 0.0 else y_min) + c[i] <= 0.0:
+        if max(a[i] * x_max, a[i] * x_min) + max(b[i] * y_max, b[i] * y_min) + c[i] <= 0.0:
             continue
         m = 0
         for k in range(n):
