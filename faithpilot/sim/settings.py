@@ -28,6 +28,8 @@ class EventSimSettings(Section):
     max_render_dt_us: int = Field(5_000, ge=100, le=100_000)
     #: Anti-aliasing: rays per pixel along each axis (2 -> 4 rays per pixel, intensities averaged).
     supersample: int = Field(2, ge=1, le=8)
+    #: Renderer threads (numba prange); 0 = every core. 1 keeps a simulator to one core, e.g. under --jobs.
+    render_threads: int = Field(1, ge=0, le=256)
 
     @model_validator(mode="after")
     def _render_dt_order(self) -> "EventSimSettings":
@@ -97,7 +99,7 @@ class ScenarioSettings(Section):
     #: pole radius + half this is a collision course.
     vehicle_width_m: float = Field(0.5, gt=0.0, le=3.0)
     #: The flight ends this far past the pole along the course, m.
-    end_past_pole_m: float = Field(1.0, ge=0.0, le=20.0)
+    end_past_pole_m: float = Field(0.3, ge=0.0, le=20.0)
     #: Longest flight, s (a no-decision flight stops here).
     max_duration_s: float = Field(12.0, gt=0.5, le=600.0)
     #: Virtual time (--fast): a batch's decision reaches the flight core this long after the batch's end, ms
