@@ -46,16 +46,10 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     """Returns (ok, score, x_min, x_max, y_min, y_max) of the best iteration's hull points."""
     n = a.size
     state = np.array([seed], dtype=np.uint64)
-    # Rules 0..n-1 are the vectors, n..n+3 the image boundaries in the reference's order: Y≥0, X≥0, Y≤H, X≤W.
-    ra = np.empty(n + 4)
-    rb = np.empty(n + 4)
-    rc = np.empty(n + 4)
-    ra[:n] = a
-    rb[:n] = b
-    rc[:n] = c
-    ra[n:] = np.array([0.0, -1.0, 0.0, 1.0])
-    rb[n:] = np.array([-1.0, 0.0, 1.0, 0.0])
-    rc[n:] = np.array([0.0, 0.0, -height_px, -width_px])
+    # The image boundaries in the reference's order: Y≥0, X≥0, Y≤H, X≤W.
+    bound_a = np.array([0.0, -1.0, 0.0, 1.0])
+    bound_b = np.array([-1.0, 0.0, 1.0, 0.0])
+    bound_c = np.array([0.0, 0.0, -height_px, -width_px])
     corners_x = np.array([0.0, 0.0, width_px, width_px])
     corners_y = np.array([0.0, height_px, height_px, 0.0])
 
@@ -75,10 +69,9 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
     best = (0.0, 0.0, 0.0, 0.0)
     for _ in range(iterations):
         n_lines = 4
-        for k in range(4):
-            la[k] = ra[n + k]
-            lb[k] = rb[n + k]
-            lc[k] = rc[n + k]
+        la[:4] = bound_a
+        lb[:4] = bound_b
+        lc[:4] = bound_c
         n_pts = 4
         px[:4] = corners_x
         py[:4] = corners_y
@@ -94,7 +87,7 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
             drawn += 1
             if drawn == n:
                 stop = True
-            ka, kb, kc = ra[k], rb[k], rc[k]
+            ka, kb, kc = a[k], b[k], c[k]
 
             # Intersect with every line that existed before this pass; count violations cumulatively.
             illegal_cnt = 0

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from faithpilot.pipeline.settings import FoeSettings
+
+if TYPE_CHECKING:  # the package imports this module before it defines FoeResult
+    from faithpilot.pipeline.foe import FoeResult
 
 #: Prior std of the FOE's image speed when a track starts, px/s (a course sweeping the image in about a second).
 _INITIAL_SPEED_STD_PX_PER_S = 200.0
@@ -46,7 +50,7 @@ class FoeTracker:
         self.cov = f @ self.cov @ f.T + q
         self.t_us = t_us
 
-    def update(self, result, t_us: int):
+    def update(self, result: FoeResult, t_us: int) -> FoeResult:
         """Fold one estimate in (taken at t_us) and return it with the filtered x_px, y_px; other fields unchanged.
 
         A non-finite estimate only advances the prediction; before the first finite one the input is returned."""
