@@ -64,7 +64,9 @@ def test_override_applies_only_with_box_active_and_is_handed_back_after_release(
             # Re-engagement takes 0.7 s of frames; iNav then flies our values and MSP_RC reports them.
             assert await wait_until(lambda: twin.flying.throttle_us == 1420, 2.0)
             assert await wait_until(lambda: link.telemetry.rc.throttle_us == 1420, 1.0)
-            assert link.telemetry.override_mode_active is True and twin.flying.roll_us == 1650
+            # INAV_STATUS and MSP_RC are separate polls: wait for the status that saw the box switch too.
+            assert await wait_until(lambda: link.telemetry.override_mode_active is True, 1.0)
+            assert twin.flying.roll_us == 1650
             sent = [c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC]
             gaps = [b.t_s - a.t_s for a, b in zip(sent, sent[1:])]
             assert max(gaps) < 0.2  # never long enough for iNav to call the override link lost
