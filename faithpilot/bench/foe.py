@@ -60,6 +60,8 @@ class Tally:
     ms_per_1000: list[float] = field(default_factory=list)
     failures: int = 0
     low_confidence: int = 0
+    #: Trials where `bounded` agreed with the truth (the true FOE inside the image).
+    bounded_right: int = 0
 
 
 def _settings(args) -> dict[str, FoeSettings]:
@@ -89,6 +91,8 @@ def _run_scene(scene: str, args, camera: CameraModel, settings: dict[str, FoeSet
             tally.ms_per_1000.append(elapsed_s * 1e3 / max(result.n_vectors, 1) * 1000.0)
             tally.failures += error > args.fail_deg
             tally.low_confidence += result.low_confidence
+            tally.bounded_right += result.bounded == (0.0 < fld.foe_x_px < camera.width_px
+                                                      and 0.0 < fld.foe_y_px < camera.height_px)
             if writer is not None:
                 writer.writerow([scene, row, trial, f"{fld.course_deg:.3f}", f"{fld.elevation_deg:.3f}",
                                  f"{fld.foe_x_px:.3f}", f"{fld.foe_y_px:.3f}", f"{result.x_px:.3f}",
@@ -109,7 +113,7 @@ def print_table(results: dict[str, dict[str, Tally]], args) -> None:
           f"direction noise {args.noise_deg}°, speed noise {args.magnitude_noise:.0%}, outliers {args.outliers:.0%}, "
           f"FAITH {args.iterations} iterations, seed {args.seed}")
     header = (f"{'scene':<12} {'method':<15} {'course error °':>16} {'median °':>9} {'fail>' + format(args.fail_deg, 'g') + '°':>9} "
-              f"{'low conf':>8} {'CPU ms/1000':>12} {'(min)':>7}   {'paper °':>11}")
+              f"{'low conf':>8} {'bounded ok':>10} {'CPU ms/1000':>12} {'(min)':>7}   {'paper °':>11}")
     print(header)
     print("-" * len(header))
     for scene, tallies in results.items():
@@ -118,7 +122,8 @@ def print_table(results: dict[str, dict[str, Tally]], args) -> None:
             e = np.asarray(t.errors_deg)
             ms = np.asarray(t.ms_per_1000)
             print(f"{scene:<12} {row:<15} {e.mean():>8.2f} ± {e.std():<5.2f} {np.median(e):>9.2f} {t.failures:>9d} "
-                  f"{t.low_confidence:>8d} {np.median(ms):>12.3f} {ms.min():>7.3f}   {PAPER_ERROR[row]:>11}")
+                  f"{t.low_confidence:>8d} {t.bounded_right / e.size:>10.0%} {np.median(ms):>12.3f} {ms.min():>7.3f}   {PAPER_ERROR[row]:>11}")
+    print("bounded ok: the method's bounded flag agrees with whether the true FOE lies inside the image")
     print(PAPER_TIMING + "; target here: FAITH ≤ 0.1 ms per 1000 vectors at 100 iterations on one core")
 
 
