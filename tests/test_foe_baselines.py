@@ -133,3 +133,13 @@ def test_feasible_region_matches_a_fine_grid():
     inside = holds[3:].all(axis=0)
     expected = (gx[inside].min(), gx[inside].max(), gy[inside].min(), gy[inside].max())
     np.testing.assert_allclose(feasible_region_bbox(a, b, c, *point, 1e-9, 240.0, 180.0), expected, atol=0.3)
+
+
+@pytest.mark.parametrize("method", sorted(TOLERANCE_PX))
+@pytest.mark.parametrize("course_deg, elevation_deg, side", [(42.0, 0.0, "right"), (-42.0, 5.0, "left"),
+                                                              (0.0, -38.0, "up"), (5.0, 38.0, "down")])
+def test_baseline_flags_foe_outside_the_image(method, course_deg, elevation_deg, side):
+    fld = make_field(np.random.default_rng(14), CAMERA, "dense", course_deg, elevation_deg, 1000, NOISE_FREE,
+                     full_flow=True)
+    result = estimate(*_cols(fld), method=method, seed=1)
+    assert not result.bounded and result.side == side
