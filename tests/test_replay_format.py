@@ -1,0 +1,131 @@
+"""The recording format: every table round-trips through the .npz, bad files are refused with a reason, and an ODA
+folder (dvs.csv + imu.csv + optitrack.csv) replays through the pipeline with the FOE scored against the mocap."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from faithpilot.config import FaithpilotConfig
+from faithpilot.control.commands import Release
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.fc_link import Telemetry
+from faithpilot.recording import (
+    KIND,
+    Recorder,
+    RecordingCore,
+    frame_from_row,
+    load_recording,
+    rc_row,
+    telemetry_from_row,
+    telemetry_row,
+)
+from faithpilot.types import EVENT_DTYPE, IMU_DTYPE, make_events
+
+
+class _FakeCore:
+    """Stands in for FlightCore: records what reached it and answers ticks with a fixed script."""
+
+    def __init__(self):
+        self.seen = []
+        self.history = []
+
+    def __getattr__(self, name):
+        if name.startswith("observe_"):
+            return lambda *a: self.seen.append((name, a))
+        raise AttributeError(name)
+
+    def tick(self, now_us):
+        self.seen.append(("tick", (now_us,)))
+        return Release("test") if now_us < 200 else RcFrame(roll_us=1600, throttle_us=1400, aux_us=(2000, 1000))
+
+
+class _Result:
+    def __init__(self, collision):
+        self.flow = np.zeros(5)
+        self.foe = type("Foe", (), {"x_px": 100.0, "y_px": 70.0})()
+        self.obstacles = np.array([(0.8,)], dtype=[("mean_ttc_s", float)])
+        self.decision = type("D", (), {"collision": collision, "roll_direction": 1, "reason": "r"})()
+
+
+def test_rc_and_telemetry_rows_round_trip():
+    frame = RcFrame(roll_us=1400, pitch_us=1550, throttle_us=1333, yaw_us=1490, aux_us=(1000, 2000, 1500))
+    assert frame_from_row(rc_row(5, frame)) == frame
+    assert rc_row(5, Release("x"))["release"]
+    for override in (True, False, None):
+        tel = Telemetry(10, True, override, False, 0.1, -0.2, 3.0, 0.5, math.nan, -0.5, frame if override else None)
+        back = telemetry_from_row(telemetry_row(tel))
+        assert back.override_mode_active == override and back.rc == tel.rc
+        assert back.roll_rad == tel.roll_rad and math.isnan(back.q_radps)
+    with pytest.raises(ValueError):
+        rc_row(0, RcFrame(aux_us=(1500,) * 20))
+
+
+def test_recorder_logs_calls_in_order_and_saves_them(tmp_path):
+    recorder = Recorder("test", {"a": 1}, meta={"note": "unit"})
+    core = RecordingCore(_FakeCore(), recorder)
+    events = make_events([1, 2, 3], [10, 11, 12], [5, 5, 5], [1, -1, 1])
+    core.observe_range(100, 1.25)
+    core.observe_range(110, None)
+    core.observe_dvs(120)
+    index = recorder.batch(events, np.zeros(2, IMU_DTYPE))
+    core.observe_batch(150, index, _Result(True))
+    core.tick(160)
+    core.tick(300)
+    path = recorder.save(tmp_path / "r.npz", transitions=[{"t_us": 1, "target": "CRUISE"}])
+    rec = load_recording(path)
+    assert rec.header["source"] == "test" and rec.header["meta"] == {"note": "unit"}
+    assert [int(k) for k in rec["calls"]["kind"]] == [KIND[k] for k in ("range", "range", "dvs", "decision", "tick", "tick")]
+    assert rec["range"]["distance_m"][0] == 1.25 and np.isnan(rec["range"]["distance_m"][1])
+    ev, imu = rec.batch_inputs(0)
+    np.testing.assert_array_equal(ev, events)
+    assert imu.size == 2
+    b = rec["batches"][0]
+    assert b["t_us"] == 150 and b["collision"] and b["ttc_s"] == pytest.approx(0.8) and b["foe_x_px"] == 100.0
+    assert rec["rc_out"]["release"].tolist() == [True, False]
+    assert frame_from_row(rec["rc_out"][1]).aux_us == (2000, 1000)
+    # The wrapped core saw exactly the calls, in order.
+    assert [name for name, _ in core.core.seen] == [
+        "observe_range", "observe_range", "observe_dvs", "observe_decision", "tick", "tick",
+    ]
+
+
+def test_a_campaign_recorder_without_inputs_refuses_to_save(tmp_path):
+    recorder = Recorder("test", {}, keep_inputs=False)
+    recorder.batch(np.zeros(3, EVENT_DTYPE), np.zeros(0, IMU_DTYPE))
+    assert recorder.batch_log().shape == (1,)
+    with pytest.raises(ValueError, match="keep_inputs"):
+        recorder.save(tmp_path / "x.npz", [])
+
+
+def test_bad_files_are_refused_with_a_reason(tmp_path):
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_recording(tmp_path / "junk.npz")
+    np.savez(tmp_path / "other.npz", header=np.array(json.dumps({"format": "something else"})))
+    with pytest.raises(ValueError, match="format"):
+        load_recording(tmp_path / "other.npz")
+    np.savez(tmp_path / "partial.npz", header=np.array(json.dumps({"format": "faithpilot-recording", "version": 1})))
+    with pytest.raises(ValueError, match="lacks"):
+        load_recording(tmp_path / "partial.npz")
+
+
+def test_oda_folder_replays_with_foe_scored_against_mocap(shared_data, tmp_path):
+    from faithpilot.replay import load_oda_folder, replay_dataset
+    from faithpilot.sim.oda import simulate_trial
+
+    # The real dvs.csv is not shipped: render 0.3 s of trial 3 into the ODA layout, then read it back as a real one.
+    simulate_trial(shared_data / "oda_sample_3", shared_data / "oda_trial_overview.csv", 3, tmp_path, 0.3, seed=5)
+    events, imu, mocap = load_oda_folder(tmp_path)
+    assert events.size > 1000 and imu.size > 10 and mocap is not None
+    result = replay_dataset(events, imu, FaithpilotConfig(), mocap)
+    assert len(result.batches) >= 14
+    # The trial starts slowly (the mocap course is undefined while the drone barely moves forward), then flies.
+    scored = np.isfinite(result.course_error_deg)
+    assert scored.sum() >= 5 and np.isfinite(result.true_foe_px[-5:]).all()
+    # Scored exactly where both an estimate and a forward course exist.
+    both = np.isfinite(result.batches["foe_x_px"]) & np.isfinite(result.true_foe_px[:, 0])
+    np.testing.assert_array_equal(scored, both)
+    with pytest.raises(ValueError, match="dvs.csv"):
+        load_oda_folder(tmp_path / "missing")
