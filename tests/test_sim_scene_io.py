@@ -118,3 +118,11 @@ def test_trial_scene_places_the_trials_pole(shared_data):
     scene = trial_scene(read_trial_overview(shared_data / "oda_trial_overview.csv", 3))
     (pole,) = scene.cylinders
     assert (pole.x_m, pole.y_m, pole.height_m) == pytest.approx((-0.75949, -2.3165, 1.9422))
+
+
+def test_threaded_render_equals_one_thread():
+    scene = load_scene("cluttered_shelves")
+    pose = (np.array([-3.0, 0.2, 1.1]), CAMERA_FROM_BODY.T)
+    one = Renderer(scene, CAM, 2, threads=1).render(*pose).copy()
+    two = Renderer(scene, CAM, 2, threads=2).render(*pose)
+    assert np.array_equal(one, two)

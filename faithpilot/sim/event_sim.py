@@ -98,7 +98,7 @@ class EventCameraSim:
         self.camera = camera
         self.settings = settings
         self.body_from_camera = cfb.T
-        self.renderer = Renderer(scene, camera, settings.supersample)
+        self.renderer = Renderer(scene, camera, settings.supersample, threads=settings.render_threads)
         self.rng = np.random.default_rng(seed)
         n_pix = camera.width_px * camera.height_px
         c, c_std = settings.contrast_threshold, settings.contrast_threshold_std
@@ -199,19 +199,22 @@ def _bench(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene)
     camera = CameraModel()
-    settings = EventSimSettings()
-    traj = SwayTrajectory([-4.0, 0.0, 1.0], 0.0, 5.0, args.speed_mps, 2.0, amplitude_m=0.2, frequency_hz=1.0)
+    settings = EventSimSettings(render_threads=args.threads, **({} if args.max_log_step is None else {"max_log_step": args.max_log_step}))
+    traj = SwayTrajectory([-4.0, 0.0, 1.0], 0.0, 5.0, args.speed_mps, args.duration_s + 0.1, amplitude_m=0.2,
+                          frequency_hz=0.5)
     simulate(scene, traj, camera, settings, 0, 0, 20_000)  # warm-up: numba compile or cache load
     sim = EventCameraSim(scene, camera, settings, args.seed)
-    t0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     sim.reset(0, traj.pose_at(0))
-    ev = [sim.advance(t, traj.pose_at) for t in range(10_000, int(args.duration_s * 1e6) + 1, 10_000)]
-    wall_s = time.perf_counter() - t0
-    n = sum(e.size for e in ev)
-    print(f"scene {args.scene}: {args.duration_s:.2f} s of flight at {args.speed_mps} m/s (sway) in {wall_s:.2f} s wall "
-          f"({wall_s / args.duration_s:.2f} s per simulated s; target <= 2.0 on one core)")
-    print(f"  renders {sim.renders} ({sim.renders / args.duration_s:.0f}/s simulated, {wall_s / sim.renders * 1e3:.2f} ms each), "
-          f"events {n} ({n / args.duration_s / 1e6:.2f} M/s simulated, {n / wall_s / 1e6:.2f} M/s generated)")
+    n = sum(sim.advance(t, traj.pose_at).size for t in range(10_000, int(args.duration_s * 1e6) + 1, 10_000))
+    wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
+    per_s = 1.0 / args.duration_s
+    print(f"scene {args.scene}: {args.duration_s:.2f} s of flight at {args.speed_mps} m/s (0.2 m / 0.5 Hz sway), "
+          f"{args.threads or 'all'} render thread(s), max_log_step {settings.max_log_step}")
+    print(f"  wall {wall_s * per_s:.2f} s and CPU {cpu_s * per_s:.2f} s per simulated second "
+          f"(target <= 2.0 s on one core; CPU time is the figure others' processes disturb least)")
+    print(f"  renders {sim.renders * per_s:.0f} per simulated s, {wall_s / sim.renders * 1e3:.2f} ms wall each; "
+          f"events {n * per_s / 1e6:.2f} M per simulated s, generated at {n / wall_s / 1e6:.3f} M/s wall")
     return 0
 
 
@@ -222,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration-s", type=float, default=1.0)
     parser.add_argument("--speed-mps", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1, help="renderer threads (0 = every core)")
+    parser.add_argument("--max-log-step", type=float, default=None, help="override settings.max_log_step")
     args = parser.parse_args(argv)
     if not args.bench:
         parser.print_help()

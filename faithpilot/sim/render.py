@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from faithpilot.camera import CameraModel
@@ -38,7 +39,7 @@ def pixel_rays(camera: CameraModel, supersample: int) -> np.ndarray:
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
-@njit
+@njit(inline="always")
 def _hash01(i: np.int64, j: np.int64, seed: np.int64) -> float:
     """Deterministic pseudo-random value in [0, 1) for a lattice cell (a splitmix64-style integer mix)."""
     h = np.uint64((i * 73856093) ^ (j * 19349663) ^ (seed * 83492791)) + np.uint64(0x9E3779B97F4A7C15)
@@ -48,7 +49,7 @@ def _hash01(i: np.int64, j: np.int64, seed: np.int64) -> float:
     return float(h >> np.uint64(11)) / 9007199254740992.0
 
 
-@njit
+@njit(inline="always")
 def _pattern(tex: np.ndarray, row: int, s: float, t: float) -> float:
     """Texture pattern in [-1, 1] at surface coordinates (s, t) m, for row `row` of the packed texture table."""
     kind = int(tex[row, 0])
@@ -80,38 +81,34 @@ def _pattern(tex: np.ndarray, row: int, s: float, t: float) -> float:
     return acc
 
 
-@njit
-def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky) -> float:
+@njit(inline="always")
+def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, frame, log_sky):
     """Log-intensity seen along one world ray (origin o, unit direction d), and the index of the surface hit
-    (planes first, then cylinders; -1 for the sky)."""
+    (planes first, then cylinders; -1 for the sky). `frame` holds the per-pose plane terms of `_frame_terms`."""
     best = _NO_HIT
-    value = log_sky
     surface = -1
+    hit_s = 0.0
+    hit_t = 0.0
     for k in range(pln.shape[0]):
-        nx = pln[k, 4] * pln[k, 8] - pln[k, 5] * pln[k, 7]
-        ny = pln[k, 5] * pln[k, 6] - pln[k, 3] * pln[k, 8]
-        nz = pln[k, 3] * pln[k, 7] - pln[k, 4] * pln[k, 6]
-        den = nx * dx + ny * dy + nz * dz
+        den = pln[k, 12] * dx + pln[k, 13] * dy + pln[k, 14] * dz
         if abs(den) < 1e-12:
             continue
-        rx, ry, rz = pln[k, 0] - ox, pln[k, 1] - oy, pln[k, 2] - oz
-        lam = (nx * rx + ny * ry + nz * rz) / den
+        lam = frame[k, 0] / den
         if lam <= 1e-6 or lam >= best:
             continue
-        px, py, pz = ox + lam * dx - pln[k, 0], oy + lam * dy - pln[k, 1], oz + lam * dz - pln[k, 2]
-        s = px * pln[k, 3] + py * pln[k, 4] + pz * pln[k, 5]
-        t = px * pln[k, 6] + py * pln[k, 7] + pz * pln[k, 8]
-        if s < 0.0 or s > pln[k, 9] or t < 0.0 or t > pln[k, 10]:
+        s = frame[k, 1] + lam * (pln[k, 3] * dx + pln[k, 4] * dy + pln[k, 5] * dz)
+        if s < 0.0 or s > pln[k, 9]:
             continue
-        best = lam
-        surface = k
-        value = pln[k, 11] + pln_tex[k, 2] * _pattern(pln_tex, k, s, t)
-    for k in range(cyl.shape[0]):
+        t = frame[k, 2] + lam * (pln[k, 6] * dx + pln[k, 7] * dy + pln[k, 8] * dz)
+        if t < 0.0 or t > pln[k, 10]:
+            continue
+        best, surface, hit_s, hit_t = lam, k, s, t
+    qa = dx * dx + dy * dy
+    # a vertical ray misses every pole (a range, not a `break`: numba optimises the pixel loop far worse with one)
+    n_cyl = cyl.shape[0] if qa >= 1e-18 else 0
+    for k in range(n_cyl):
         # |(o + λd - c)_xy|² = r²: the nearer root with λ > 0, inside the height range
         fx, fy = ox - cyl[k, 0], oy - cyl[k, 1]
-        qa = dx * dx + dy * dy
-        if qa < 1e-18:
-            continue
         qb = fx * dx + fy * dy
         qc = fx * fx + fy * fy - cyl[k, 2] * cyl[k, 2]
         disc = qb * qb - qa * qc
@@ -126,14 +123,31 @@ def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky) -> float
         z = oz + lam * dz
         if z < cyl[k, 3] or z > cyl[k, 4]:
             continue
-        best = lam
-        surface = pln.shape[0] + k
-        ang = math.atan2(fy + lam * dy, fx + lam * dx)
-        value = cyl[k, 5] + cyl_tex[k, 2] * _pattern(cyl_tex, k, ang * cyl[k, 2], z)
-    return value, surface
+        best, surface = lam, pln.shape[0] + k
+        hit_s = math.atan2(fy + lam * dy, fx + lam * dx) * cyl[k, 2]
+        hit_t = z
+    # texture only at the nearest hit
+    if surface < 0:
+        return log_sky, surface
+    if surface < pln.shape[0]:
+        return pln[surface, 11] + pln_tex[surface, 2] * _pattern(pln_tex, surface, hit_s, hit_t), surface
+    k = surface - pln.shape[0]
+    return cyl[k, 5] + cyl_tex[k, 2] * _pattern(cyl_tex, k, hit_s, hit_t), surface
 
 
 @njit
+def _frame_terms(pln, ox, oy, oz):
+    """Per-pose plane terms: n·(origin − o), and the eye's (u, v) coordinates (o − origin)·u, (o − origin)·v."""
+    out = np.empty((pln.shape[0], 3))
+    for k in range(pln.shape[0]):
+        rx, ry, rz = pln[k, 0] - ox, pln[k, 1] - oy, pln[k, 2] - oz
+        out[k, 0] = pln[k, 12] * rx + pln[k, 13] * ry + pln[k, 14] * rz
+        out[k, 1] = -(pln[k, 3] * rx + pln[k, 4] * ry + pln[k, 5] * rz)
+        out[k, 2] = -(pln[k, 6] * rx + pln[k, 7] * ry + pln[k, 8] * rz)
+    return out
+
+
+@njit(inline="always")
 def _world_dir(r_wc, rays_cam, k):
     cx, cy, cz = rays_cam[k, 0], rays_cam[k, 1], rays_cam[k, 2]
     return (
@@ -143,43 +157,61 @@ def _world_dir(r_wc, rays_cam, k):
     )
 
 
-@njit
-def _render(centre_rays, sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, log_sky,
-            edge_log, out, coarse, hit):
-    """Two passes: one ray through each pixel centre, then the full sub-ray average only where a pixel differs
-    from a 4-neighbour (another surface, or a log step > edge_log): flat areas cost one ray, edges are
-    anti-aliased."""
+@njit(inline="always")
+def _differs(coarse, hit, p, q, edge_log) -> bool:
+    return hit[q] != hit[p] or abs(coarse[q] - coarse[p]) > edge_log
+
+
+@njit(parallel=True)
+def _coarse_pass(centre_rays, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, frame, log_sky, coarse, hit):
     ox, oy, oz = t_wc[0], t_wc[1], t_wc[2]
-    n_pix = width * height
-    for p in range(n_pix):
+    for p in numba.prange(coarse.shape[0]):
         dx, dy, dz = _world_dir(r_wc, centre_rays, p)
-        coarse[p], hit[p] = _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky)
-    for x in range(width):
+        coarse[p], hit[p] = _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, frame, log_sky)
+
+
+@njit(parallel=True)
+def _refine_pass(sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, frame, log_sky, edge_log,
+                 coarse, hit, out):
+    ox, oy, oz = t_wc[0], t_wc[1], t_wc[2]
+    for x in numba.prange(width):
         for y in range(height):
             p = x * height + y
-            edge = False
-            for q in (p - height, p + height, p - 1, p + 1):
-                if (q == p - height and x == 0) or (q == p + height and x == width - 1):
-                    continue
-                if (q == p - 1 and y == 0) or (q == p + 1 and y == height - 1):
-                    continue
-                if hit[q] != hit[p] or abs(coarse[q] - coarse[p]) > edge_log:
-                    edge = True
-                    break
+            edge = (
+                (x > 0 and _differs(coarse, hit, p, p - height, edge_log))
+                or (x < width - 1 and _differs(coarse, hit, p, p + height, edge_log))
+                or (y > 0 and _differs(coarse, hit, p, p - 1, edge_log))
+                or (y < height - 1 and _differs(coarse, hit, p, p + 1, edge_log))
+            )
             if not edge or n_sub == 1:
                 out[p] = coarse[p]
                 continue
             acc = 0.0
             for k in range(p * n_sub, (p + 1) * n_sub):
                 dx, dy, dz = _world_dir(r_wc, sub_rays, k)
-                acc += math.exp(_trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, log_sky)[0])
+                acc += math.exp(_trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, frame, log_sky)[0])
             out[p] = math.log(acc / n_sub)
+
+
+def _render(centre_rays, sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, log_sky,
+            edge_log, out, coarse, hit):
+    """Two passes: one ray through each pixel centre, then the full sub-ray average only where a pixel differs
+    from a 4-neighbour (another surface, or a log step > edge_log): flat areas cost one ray, edges are
+    anti-aliased."""
+    frame = _frame_terms(pln, t_wc[0], t_wc[1], t_wc[2])
+    _coarse_pass(centre_rays, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, frame, log_sky, coarse, hit)
+    _refine_pass(sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, pln_tex, frame, log_sky, edge_log,
+                 coarse, hit, out)
 
 
 class Renderer:
     """Renders a scene through one camera; rays are computed once, each `render` call casts them from a pose."""
 
-    def __init__(self, scene: Scene, camera: CameraModel, supersample: int = 2, edge_log: float = 0.02):
+    def __init__(self, scene: Scene, camera: CameraModel, supersample: int = 2, edge_log: float = 0.15,
+                 threads: int = 1):
+        if threads < 0:
+            raise ValueError(f"threads must be >= 0 (0 = every core), got {threads}")
+        self.threads = threads or numba.config.NUMBA_NUM_THREADS
         self.scene = scene
         self.camera = camera
         self.supersample = supersample
@@ -207,6 +239,7 @@ class Renderer:
         if out is None:
             out = np.empty(w * h, dtype=np.float64)
         cyl, cyl_tex, pln, pln_tex = self._tables
+        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         _render(self.centre_rays, self.sub_rays, self.supersample**2, w, h, r_wc, position_m, cyl, cyl_tex, pln,
                 pln_tex, self._log_sky, self.edge_log, out, self._coarse, self._hit)
         return out.reshape(w, h)

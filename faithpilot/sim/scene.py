@@ -120,15 +120,16 @@ class Scene:
     @cached_property
     def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """float64 tables for the renderer: cylinders (n, 6) [x, y, r, z0, z1, log brightness], their textures
-        (n, 6), planes (m, 12) [origin, u, v, size_u, size_v, log brightness], their textures (m, 6)."""
+        (n, 6), planes (m, 15) [origin, u, v, size_u, size_v, log brightness, normal u×v], their textures (m, 6)."""
         cyl = np.array(
             [[c.x_m, c.y_m, c.radius_m, c.z0_m, c.z0_m + c.height_m, np.log(c.brightness)] for c in self.cylinders],
             dtype=np.float64,
         ).reshape(-1, 6)
         pln = np.array(
-            [[*p.origin_m, *p.u_axis, *p.v_axis, p.size_u_m, p.size_v_m, np.log(p.brightness)] for p in self.planes],
+            [[*p.origin_m, *p.u_axis, *p.v_axis, p.size_u_m, p.size_v_m, np.log(p.brightness),
+              *np.cross(p.u_axis, p.v_axis)] for p in self.planes],
             dtype=np.float64,
-        ).reshape(-1, 12)
+        ).reshape(-1, 15)
         cyl_tex = np.array([c.texture.packed() for c in self.cylinders], dtype=np.float64).reshape(-1, 6)
         pln_tex = np.array([p.texture.packed() for p in self.planes], dtype=np.float64).reshape(-1, 6)
         return cyl, cyl_tex, pln, pln_tex

@@ -22,8 +22,9 @@ class EventSimSettings(Section):
     hot_pixel_count: int = Field(0, ge=0, le=10_000)
     hot_pixel_rate_hz: float = Field(50.0, ge=0.0, le=10_000.0)
     #: Largest log-intensity change allowed between two renders before the step is refined (99.9th percentile
-    #: over the pixels; 0.5 = 2.5 C keeps a hard edge of contrast 2 under ~1/4 px of motion per render).
-    max_log_step: float = Field(0.5, gt=0.0, le=2.0)
+    #: over the pixels). 1.0 = 5 C keeps an anti-aliased hard edge of log contrast 2 under ~1/2 px of motion per
+    #: render; 0.5 halves the timestamp error and doubles the renders (`python -m faithpilot.sim.event_sim --bench`).
+    max_log_step: float = Field(1.0, gt=0.0, le=2.0)
     min_render_dt_us: int = Field(200, ge=10, le=100_000)
     max_render_dt_us: int = Field(5_000, ge=100, le=100_000)
     #: Anti-aliasing: rays per pixel along each axis (2 -> 4 rays per pixel, intensities averaged).
