@@ -85,12 +85,14 @@ def _naive_faith(x, y, u, v, width, height, iterations, max_failures, tol, seed)
     return best_score, best
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_kernel_matches_literal_reference_twin(seed):
-    fld = _field(seed, 8.0, -4.0, n=60, noise=FlowNoise(3.0, 0.1, 0.05))
+@pytest.mark.parametrize("seed, scene, course_deg, max_failures", [(1, "dense", 8.0, 1), (2, "dense", -25.0, 1),
+                                                                  (3, "sparse-edge", 5.0, 1), (4, "dense", 40.0, 1),
+                                                                  (5, "dense", 0.0, 3)])
+def test_kernel_matches_literal_reference_twin(seed, scene, course_deg, max_failures):
+    fld = _field(seed, course_deg, -4.0, n=60, noise=FlowNoise(3.0, 0.1, 0.05), scene=scene)
     vec = clean_vectors(*(fld.flow[k] for k in "xyuv"))
-    ok, score, *bbox = _faith_kernel(vec.a, vec.b, vec.c, 240.0, 180.0, 30, 1, 2.2e-12, seed)
-    twin_score, twin_bbox = _naive_faith(vec.x, vec.y, vec.u, vec.v, 240.0, 180.0, 30, 1, 2.2e-12, seed)
+    ok, score, *bbox = _faith_kernel(vec.a, vec.b, vec.c, 240.0, 180.0, 30, max_failures, 2.2e-12, seed)
+    twin_score, twin_bbox = _naive_faith(vec.x, vec.y, vec.u, vec.v, 240.0, 180.0, 30, max_failures, 2.2e-12, seed)
     assert ok and score == twin_score
     np.testing.assert_allclose(bbox, twin_bbox, atol=1e-6)
 

@@ -122,6 +122,10 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
                     if stop_cnt == max_failures:
                         stop = True
 
+            # Both prunes can only act on a pass that added a line: otherwise no point was added either, every
+            # point already satisfies every rule, and the last pass left no line without a point.
+            if not added:
+                continue
             # Drop the points outside the newest surviving rule.
             na, nb, nc = la[n_lines - 1], lb[n_lines - 1], lc[n_lines - 1]
             kept = 0
