@@ -78,8 +78,8 @@ class FoeSettings(Section):
     tolerance: float = Field(2.2e-12, gt=0.0, le=1.0)
     #: At most this many flow vectors per estimate (a random subset beyond it).
     max_vectors: int = Field(2000, ge=10, le=1_000_000)
-    #: Seed of the estimator's RNG; none draws from the OS.
-    seed: int | None = 5489
+    #: Seed of the estimator's RNG (batch k of a run uses seed + k); none draws from the OS. Reference: 5489.
+    seed: int | None = Field(5489, ge=0)
     #: Fall back to the vector-intersection estimate (flagged low confidence) when the FAITH area is unbounded.
     fallback_when_unbounded: bool = True
     #: Fewer valid (finite, non-zero) vectors than this: the estimate is flagged low confidence.
