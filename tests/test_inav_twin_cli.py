@@ -47,3 +47,10 @@ def test_bench_round_trip_delivers_every_frame_on_both_backends():
     for backend in ("msp", "mavlink"):
         latencies, lost = asyncio.run(bench_rc.round_trip(backend, 15))
         assert lost == 0 and len(latencies) == 15 and all(t > 0 for t in latencies)
+
+
+def test_bench_pass_through_times_every_pilot_frame():
+    hops = asyncio.run(bench_rc.pass_through(10))
+    assert len(hops["total"]) == len(hops["hop"]) == 10  # none lost, none waiting out iNav's failsafe
+    assert all(0 < hop < total for hop, total in zip(hops["hop"], hops["total"]))
+    assert len(hops["added"]) >= 10

@@ -136,7 +136,8 @@ async def pass_through(samples: int) -> dict[str, list[float]]:
     tasks = [asyncio.create_task(link.run()), asyncio.create_task(receiver.run())]
     hop, total = [], []
     try:
-        engaged = watch.arm(lambda f: f.roll_us == 1500)
+        # The failsafe frame is centred too: wait for iNav to fly the pilot's frames, out of failsafe.
+        engaged = watch.arm(lambda f: not inav.failsafe and f == radio.frame)
         if await _wait(engaged, 3.0) is None:
             raise RuntimeError("pass-through: the twin never flew the pilot's frames")
         for i in range(samples):
