@@ -72,7 +72,8 @@ class FoeSettings(Section):
     method: Literal["faith", "nesw", "intersections", "halfplanes"] = "faith"
     #: RANSAC iterations of FAITH. Reference: 50 (C++ on the drone), 100 (MATLAB / paper).
     iterations: int = Field(100, ge=1, le=10_000)
-    #: Consecutive-failure count that ends one FAITH iteration. Reference: 1.
+    #: Stop events that end one FAITH iteration (an event: the pass's cumulative count of illegal intersections
+    #: equals the hull's rule count, the reference's rule). Reference: 1.
     max_failures: int = Field(1, ge=1, le=100)
     #: Geometric tolerance of the half-plane tests, px. Reference: 2.2e-12.
     tolerance: float = Field(2.2e-12, gt=0.0, le=1.0)
