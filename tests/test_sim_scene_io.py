@@ -26,7 +26,8 @@ CAM = CameraModel()
 
 def test_the_paper_scenes_ship_and_load():
     names = set(scene_names())
-    assert {"arena_one_pole", "arena_two_poles", "cluttered_shelves", "textured_warehouse", "arena_low_texture"} <= names
+    paper = {"arena_one_pole", "arena_two_poles", "cluttered_shelves", "textured_warehouse", "arena_low_texture"}
+    assert paper <= names
     for name in names:
         scene = load_scene(name)
         assert scene.cylinders and len(scene.planes) >= 5

@@ -79,7 +79,8 @@ def fly(run: Run) -> list[dict]:
     traj = _trajectory(run, scene)
     sim = EventCameraSim(scene, camera, cfg.sim.events, run.seed)
     imu = simulate_imu(traj, 0, FLIGHT_US + BATCH_US, cfg.sim.imu, run.seed)
-    noise, flow_state = NoiseState.create(camera.width_px, camera.height_px), FlowState.create(camera.width_px, camera.height_px)
+    noise = NoiseState.create(camera.width_px, camera.height_px)
+    flow_state = FlowState.create(camera.width_px, camera.height_px)
     settings = {m: cfg.pipeline.foe.model_copy(update={"method": m, "fallback_when_unbounded": False}) for m in METHODS}
     records = []
     sim.reset(0, traj.pose_at(0))
@@ -125,7 +126,8 @@ def _print_table(records: list[dict], scenes, title: str) -> None:
     from faithpilot.pipeline.foe import METHODS
 
     print(title)
-    header = f"{'scene':<20} {'method':<14} {'course error °':>16} {'median °':>9} {'ms/1000 vec':>12} {'vectors/batch':>14}   {'paper °':>11}"
+    header = (f"{'scene':<20} {'method':<14} {'course error °':>16} {'median °':>9} {'ms/1000 vec':>12} "
+              f"{'vectors/batch':>14}   {'paper °':>11}")
     print(header)
     print("-" * len(header))
     for scene in scenes:
@@ -137,8 +139,8 @@ def _print_table(records: list[dict], scenes, title: str) -> None:
             ms = np.array([r["ms_per_1000"] for r in rows if r["vectors"] > 0])
             nv = np.mean([r["vectors"] for r in rows])
             ms_txt = f"{np.median(ms):>12.3f}" if ms.size else f"{'-':>12}"
-            print(f"{scene:<20} {method:<14} {e.mean():>8.2f} ± {e.std():<5.2f} {np.median(e):>9.2f} {ms_txt} {nv:>14.0f}"
-                  f"   {PAPER_ERROR_DEG[method]:>11}")
+            print(f"{scene:<20} {method:<14} {e.mean():>8.2f} ± {e.std():<5.2f} {np.median(e):>9.2f} {ms_txt} "
+                  f"{nv:>14.0f}   {PAPER_ERROR_DEG[method]:>11}")
 
 
 def _plot(records: list[dict], scenes, path: Path) -> None:
@@ -204,7 +206,8 @@ def run_rendered(args) -> int:
             for recs in tqdm(pool.map(fly, runs), total=len(runs), desc="rendered flights", unit="flight"):
                 records += recs
     wall_s = time.perf_counter() - started
-    print(f"\nRendered FOE benchmark: {n} flights per scene at {SPEED_MPS} m/s, courses −30°…30° (straight / sway "
+    print(f"\nRendered FOE benchmark: {n} flights per scene at {SPEED_MPS} m/s, courses −30°…30° "
+          f"(straight / sway "
           f"{SWAY_AMPLITUDE_M} m at {SWAY_FREQUENCY_HZ} Hz), {FLIGHT_US / 1e6:.1f} s each in {BATCH_US // 1000} ms "
           f"batches, seed {getattr(args, 'seed', 0)}; {wall_s:.0f} s wall with {jobs} job(s)")
     main = [s for s in scenes if s not in LOW_TEXTURE_SCENES]
@@ -213,8 +216,8 @@ def run_rendered(args) -> int:
         _print_table(records, main, "\nTextured scenes")
     if low:
         _print_table(records, low, "\nLow-texture scene (the paper's hard case)")
-    print("paper (Table I, simulated): FAITH 4.84° ± 2.53°, NESW 9.97°, vector intersections 17.39°, half-planes 5.66°;"
-          " MATLAB FAITH 10 ms per 1000 vectors")
+    print("paper (Table I, simulated): FAITH 4.84° ± 2.53°, NESW 9.97°, vector intersections 17.39°, "
+          "half-planes 5.66°; MATLAB FAITH 10 ms per 1000 vectors")
     if getattr(args, "csv", None):
         with open(args.csv, "w", newline="", encoding="utf-8") as f:
             writer = csv.DictWriter(f, fieldnames=list(records[0]))

@@ -17,7 +17,6 @@ exceeds twice that is redone shorter.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from typing import Callable
 
@@ -115,7 +114,8 @@ class EventCameraSim:
     def _render(self, pose_world_from_body) -> np.ndarray:
         position_m, r_world_from_body = pose_world_from_body
         self.renders += 1
-        return self.renderer.render(np.asarray(position_m), np.asarray(r_world_from_body) @ self.body_from_camera).ravel()
+        r_world_from_camera = np.asarray(r_world_from_body) @ self.body_from_camera
+        return self.renderer.render(np.asarray(position_m), r_world_from_camera).ravel()
 
     def reset(self, t_us: int, pose_world_from_body) -> None:
         """First render at `t_us`; each pixel's reference is its current log-intensity, so no events yet."""
@@ -199,7 +199,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene)
     camera = CameraModel()
-    settings = EventSimSettings(render_threads=args.threads, **({} if args.max_log_step is None else {"max_log_step": args.max_log_step}))
+    overrides = {} if args.max_log_step is None else {"max_log_step": args.max_log_step}
+    settings = EventSimSettings(render_threads=args.threads, **overrides)
     traj = SwayTrajectory([-4.0, 0.0, 1.0], 0.0, 5.0, args.speed_mps, args.duration_s + 0.1, amplitude_m=0.2,
                           frequency_hz=0.5)
     simulate(scene, traj, camera, settings, 0, 0, 20_000)  # warm-up: numba compile or cache load

@@ -137,7 +137,7 @@ def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, frame, log_sky):
 
 @njit
 def _frame_terms(pln, ox, oy, oz):
-    """Per-pose plane terms: n·(origin − o), and the eye's (u, v) coordinates (o − origin)·u, (o − origin)·v."""
+    """Per-pose plane terms: n·(origin − o), and the eye's plane coordinates (o − origin)·u, (o − origin)·v."""
     out = np.empty((pln.shape[0], 3))
     for k in range(pln.shape[0]):
         rx, ry, rz = pln[k, 0] - ox, pln[k, 1] - oy, pln[k, 2] - oz
@@ -224,7 +224,8 @@ class Renderer:
         self._tables = scene.packed
         self._log_sky = math.log(scene.sky_brightness)
 
-    def render(self, position_m: np.ndarray, r_world_from_camera: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def render(self, position_m: np.ndarray, r_world_from_camera: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
         """Log-intensity float64 [width, height] of every raw pixel, camera at `position_m` (world, m) with
         orientation `r_world_from_camera` (3x3, optical frame -> world)."""
         position_m = np.ascontiguousarray(position_m, dtype=np.float64)
