@@ -80,8 +80,8 @@ def _edge_orientations_rad(rng: np.random.Generator, k: int) -> np.ndarray:
     return np.choose(kind, [upright, level, anywhere])
 
 
-def _sparse_edge_texture(rng: np.random.Generator, camera: CameraModel, n: int, n_edges: int | None = None):
-    k = int(rng.integers(3, 8)) if n_edges is None else n_edges
+def _sparse_edge_texture(rng: np.random.Generator, camera: CameraModel, n: int):
+    k = int(rng.integers(3, 8))  # edges in view
     centre_x = rng.uniform(0.0, camera.width_px, k)
     centre_y = rng.uniform(0.0, camera.height_px, k)
     along = _edge_orientations_rad(rng, k)
