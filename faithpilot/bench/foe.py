@@ -20,7 +20,7 @@ import structlog
 
 from faithpilot.bench.synthetic_flow import SCENES, FlowNoise, course_error_deg, make_field
 from faithpilot.camera import CameraModel
-from faithpilot.pipeline.foe import METHODS, FoeTracker, estimate_vectors
+from faithpilot.pipeline.foe import METHODS, FoeTracker, HalfplaneMemory, estimate_vectors
 from faithpilot.pipeline.foe.geometry import clean_vectors
 from faithpilot.pipeline.settings import FoeSettings
 
@@ -128,19 +128,24 @@ def print_table(results: dict[str, dict[str, Tally]], args) -> None:
 
 
 def run_kalman(args, camera: CameraModel, scenes: list[str]) -> None:
-    """FAITH along a swaying course (batches of 20 ms over 6 s), raw and through the FoeTracker."""
+    """FAITH along a swaying course (batches of 20 ms over 6 s), raw and through the FoeTracker; beside it the
+    half-plane map with its memory across batches, the baseline's own way of smoothing over time."""
     settings = FoeSettings(iterations=args.iterations, fallback_when_unbounded=False)
+    map_settings = settings.model_copy(update={"method": "halfplanes"})
     noise = FlowNoise(args.noise_deg, args.magnitude_noise, args.outliers)
     period_us, steps = 20_000, 300
     print(f"\nKalman follow-up: course 15°·sin(2π t/4 s), elevation 3°·sin(2π t/3 s), {steps} batches of "
           f"{period_us // 1000} ms, {args.vectors // 2} vectors each; process noise "
-          f"{settings.kalman_process_noise_px_per_s2:g} px/s², measurement noise {settings.kalman_measurement_noise_px:g} px")
-    print(f"{'scene':<12} {'estimate':<12} {'course error °':>16} {'jitter ° (rms step)':>20}")
+          f"{settings.kalman_process_noise_px_per_s2:g} px/s², measurement noise {settings.kalman_measurement_noise_px:g} px; "
+          f"half-plane map decay {map_settings.halfplane_decay_s:g} s")
+    print(f"{'scene':<12} {'estimate':<18} {'course error °':>16} {'jitter ° (rms step)':>20}")
     for scene in scenes:
         rng = np.random.default_rng([args.seed, 7, SCENES.index(scene)])
         tracker = FoeTracker(settings)
-        errors = {"faith": [], "faith+kalman": []}
-        courses = {"faith": [], "faith+kalman": []}
+        memory = HalfplaneMemory()
+        names = ("faith", "faith+kalman", "halfplanes+memory")
+        errors = {name: [] for name in names}
+        courses = {name: [] for name in names}
         truth = []
         for step in range(steps):
             t_us = step * period_us
@@ -150,15 +155,18 @@ def run_kalman(args, camera: CameraModel, scenes: list[str]) -> None:
             vec = clean_vectors(fld.flow["x"], fld.flow["y"], fld.flow["u"], fld.flow["v"])
             raw = estimate_vectors(vec, settings, args.seed * 100_003 + step)
             filtered = tracker.update(raw, t_us)
+            mapped = estimate_vectors(vec, map_settings, None, memory=memory, t_us=t_us)
             truth.append(course_deg)
-            for name, res in (("faith", raw), ("faith+kalman", filtered)):
+            for name, res in zip(names, (raw, filtered, mapped)):
                 errors[name].append(float(course_error_deg(camera, res.x_px, res.y_px, fld.foe_x_px, fld.foe_y_px)))
                 courses[name].append(float(np.degrees(np.arctan((res.x_px - camera.cx_px) / camera.fx_px))))
         for name in errors:
             e = np.asarray(errors[name])
             # Jitter: frame-to-frame change of the estimated course beyond the true change.
             jitter = np.sqrt(np.mean((np.diff(courses[name]) - np.diff(truth)) ** 2))
-            print(f"{scene:<12} {name:<12} {e.mean():>8.2f} ± {e.std():<5.2f} {jitter:>20.2f}")
+            print(f"{scene:<12} {name:<18} {e.mean():>8.2f} ± {e.std():<5.2f} {jitter:>20.2f}")
+    print("note: every batch draws a fresh texture, which flatters the accumulating map (real edges persist between "
+          "batches, so their constraints repeat rather than add up)")
 
 
 def run(args) -> int:
