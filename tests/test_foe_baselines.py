@@ -85,7 +85,7 @@ def test_halfplane_memory_carries_and_decays():
 
 def _naive_intersections(x, y, dx, dy, first, second, threshold_px):
     """The RANSAC of intersections.py in plain numpy: best pair by inlier count, then least squares on its inliers."""
-    best, best_mask = None, None
+    best_mask = None
     for i, j in zip(first, second):
         cross = dx[i] * dy[j] - dy[i] * dx[j]
         if abs(cross) < 1e-6:
@@ -93,11 +93,10 @@ def _naive_intersections(x, y, dx, dy, first, second, threshold_px):
         t_i, t_j = np.linalg.solve([[dx[i], -dx[j]], [dy[i], -dy[j]]], [x[j] - x[i], y[j] - y[i]])
         if t_i > 0 or t_j > 0:
             continue
-        f = np.array([x[i] + t_i * dx[i], y[i] + t_i * dy[i]])
-        ox, oy = x - f[0], y - f[1]
+        ox, oy = x - (x[i] + t_i * dx[i]), y - (y[i] + t_i * dy[i])
         mask = (np.abs(ox * dy - oy * dx) < threshold_px) & (ox * dx + oy * dy > 0)
         if best_mask is None or mask.sum() > best_mask.sum():
-            best, best_mask = f, mask
+            best_mask = mask
     normals = np.stack([-dy[best_mask], dx[best_mask]], axis=1)
     offsets = normals[:, 0] * x[best_mask] + normals[:, 1] * y[best_mask]
     return np.linalg.lstsq(normals, offsets, rcond=None)[0]
