@@ -1,5 +1,6 @@
 """The FoeTracker on synthetic measurement streams with known truth."""
 
+import copy
 import math
 
 import numpy as np
@@ -54,6 +55,11 @@ def test_low_confidence_and_non_finite_measurements_move_the_track_less():
     assert 0.0 < jump_low < 0.5 * jump_normal
     nan = normal.update(_measurement(math.nan, math.nan), t_us + PERIOD_US)
     assert math.isfinite(nan.x_px) and math.isfinite(nan.y_px)
+    # The placeholder of an empty batch (image centre, no vectors) does not pull the track to the centre.
+    placeholder = FoeResult(120.0, 90.0, 0.0, False, None, "faith", True, 0)
+    twin = copy.deepcopy(normal)
+    predicted = twin.update(_measurement(math.nan, math.nan), t_us + 2 * PERIOD_US)
+    assert normal.update(placeholder, t_us + 2 * PERIOD_US).x_px == predicted.x_px
 
 
 def test_first_estimate_passes_through_and_nan_before_it_is_returned_unchanged():

@@ -53,9 +53,10 @@ class FoeTracker:
     def update(self, result: FoeResult, t_us: int) -> FoeResult:
         """Fold one estimate in (taken at t_us) and return it with the filtered x_px, y_px; other fields unchanged.
 
-        A non-finite estimate only advances the prediction; before the first finite one the input is returned."""
+        An estimate from no vectors (the image-centre placeholder) or a non-finite one only advances the
+        prediction; before the first usable one the input is returned."""
         t_us = int(t_us)
-        finite = math.isfinite(result.x_px) and math.isfinite(result.y_px)
+        finite = result.n_vectors > 0 and math.isfinite(result.x_px) and math.isfinite(result.y_px)
         sigma_px = self.settings.kalman_measurement_noise_px
         if result.low_confidence:
             sigma_px *= self.settings.kalman_low_confidence_factor
