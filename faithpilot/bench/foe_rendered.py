@@ -163,8 +163,11 @@ def _plot(records: list[dict], scenes, path: Path) -> None:
     ax_err.set_ylabel("course error (°)")
     ax_err.set_title("FOE course error per method and scene (rendered events)")
     ax_err.legend(fontsize=8)
-    first = records[0]
-    one = [r for r in records if r["scene"] == first["scene"] and r["run"] == first["run"]]
+    # the time series of one typical flight: the swaying one nearest a straight-ahead course in the first scene
+    runs = {(r["run"], r["course_deg"], r["sway"]) for r in records if r["scene"] == records[0]["scene"]}
+    pick = min(runs, key=lambda k: (not k[2], abs(k[1])))
+    one = [r for r in records if r["scene"] == records[0]["scene"] and r["run"] == pick[0]]
+    first = one[0]
     t_s = sorted({r["t_us"] for r in one})
     ax_t.plot(np.array(t_s) * 1e-6, [next(r["true_x_px"] for r in one if r["t_us"] == t) for t in t_s], "k-", lw=2,
               label="truth")
