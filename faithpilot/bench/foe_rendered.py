@@ -222,6 +222,7 @@ def run_rendered(args) -> int:
     print("paper (Table I, simulated): FAITH 4.84° ± 2.53°, NESW 9.97°, vector intersections 17.39°, "
           "half-planes 5.66°; MATLAB FAITH 10 ms per 1000 vectors")
     if getattr(args, "csv", None):
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         with open(args.csv, "w", newline="", encoding="utf-8") as f:
             writer = csv.DictWriter(f, fieldnames=list(records[0]))
             writer.writeheader()

@@ -126,13 +126,14 @@ def _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, frame, log_sky):
         best, surface = lam, pln.shape[0] + k
         hit_s = math.atan2(fy + lam * dy, fx + lam * dx) * cyl[k, 2]
         hit_t = z
-    # texture only at the nearest hit
-    if surface < 0:
-        return log_sky, surface
-    if surface < pln.shape[0]:
-        return pln[surface, 11] + pln_tex[surface, 2] * _pattern(pln_tex, surface, hit_s, hit_t), surface
-    k = surface - pln.shape[0]
-    return cyl[k, 5] + cyl_tex[k, 2] * _pattern(cyl_tex, k, hit_s, hit_t), surface
+    # texture only at the nearest hit (one return: with several, numba optimises the pixel loop far worse)
+    value = log_sky
+    if surface >= 0 and surface < pln.shape[0]:
+        value = pln[surface, 11] + pln_tex[surface, 2] * _pattern(pln_tex, surface, hit_s, hit_t)
+    elif surface >= 0:
+        k = surface - pln.shape[0]
+        value = cyl[k, 5] + cyl_tex[k, 2] * _pattern(cyl_tex, k, hit_s, hit_t)
+    return value, surface
 
 
 @njit
