@@ -9,10 +9,13 @@ an avoidance started. The paper avoided the pole on 20 of 25 real flights (80 %)
 from __future__ import annotations
 
 import csv
+import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
 
 from faithpilot.config import FaithpilotConfig
 
@@ -35,18 +38,26 @@ class TrialOutcome:
     flight_s: float
     wall_s: float
     end_reason: str
+    #: Distance left to the pole along the course when the first avoidance started, m (NaN without one): an
+    #: avoidance long before the pole came within the TTC threshold was not caused by the pole.
+    first_avoid_distance_m: float
     first_avoid_cause: str
 
 
 def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool) -> TrialOutcome:
-    import math
-
     from faithpilot.sim.closed_loop import fly_virtual
     from faithpilot.sim.scenario import random_scenario
 
     scenario = random_scenario(config.sim.scenario, seed, index, low_texture)
     result = fly_virtual(scenario, config)
     avoid = [tr for tr in result.transitions if tr["target"] == "AVOID"]
+    pole = scenario.poles[0]
+    if avoid:
+        i = min(int(np.searchsorted(result.states["t_us"], avoid[0]["t_us"])), result.states.size - 1)
+        st = result.states[i]
+        avoid_distance_m = scenario.along_course_m(pole.x_m, pole.y_m) - scenario.along_course_m(st["x_m"], st["y_m"])
+    else:
+        avoid_distance_m = math.nan
     return TrialOutcome(
         index=index,
         kind=scenario.kind,
@@ -54,18 +65,23 @@ def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool
         verdict=result.verdict,
         avoid_started=result.avoid_started,
         min_distance_m=result.min_distance_m,
-        lateral_offset_m=scenario.lateral_offset_m(scenario.poles[0]),
+        lateral_offset_m=scenario.lateral_offset_m(pole),
         speed_mps=scenario.cruise_speed_mps,
         heading_deg=math.degrees(scenario.heading_rad),
         flight_s=result.flight_s,
         wall_s=result.wall_s,
         end_reason=result.end_reason,
+        first_avoid_distance_m=avoid_distance_m,
         first_avoid_cause=avoid[0]["cause"] if avoid else "",
     )
 
 
 def _run_trial_packed(packed: tuple) -> TrialOutcome:
+    from faithpilot.logs import configure_logging
+
     config_dict, seed, index, low_texture = packed
+    # Workers start fresh (spawn): without this every transition of every trial would scroll past the bar.
+    configure_logging("console", "warning")
     return run_trial(FaithpilotConfig.model_validate(config_dict), seed, index, low_texture)
 
 
@@ -139,8 +155,15 @@ def report_lines(outcomes: list[TrialOutcome], label: str) -> list[str]:
         f"  false alarms (near passes with an avoidance): {r.false_alarms}/{r.near_passes} = "
         f"{100 * r.false_alarm_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
         f"  collisions (any trial): {r.collided}",
+        f"  first avoidance, distance left to the pole: median {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'collision')} m "
+        f"on collision courses, {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'near_pass')} m on near passes",
         f"  simulated {flight:.1f} s of flight in {wall:.1f} s of worker time",
     ]
+
+
+def _median(values) -> str:
+    finite = [v for v in values if math.isfinite(v)]
+    return f"{float(np.median(finite)):.2f}" if finite else "-"
 
 
 def write_csv(outcomes: list[TrialOutcome], path: Path) -> Path:

@@ -228,7 +228,12 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
         periods_us[_PILOT] = round(1e6 / 150.0)  # a CRSF receiver's frame rate
     latency_us = round(config.sim.scenario.pipeline_latency_ms * 1000)
     t0_us = world.vehicle.t_us
-    queue: list[tuple[int, int, int, object]] = [(t0_us + period, kind, 0, None) for kind, period in periods_us.items()]
+    # Sensors report from the first instant (they were running before faithpilot took over); batches and ticks
+    # follow after one period, as in the flight process.
+    sensors = (_RANGE, _TELEMETRY, _PILOT)
+    queue: list[tuple[int, int, int, object]] = [
+        (t0_us if kind in sensors else t0_us + period, kind, 0, None) for kind, period in periods_us.items()
+    ]
     heapq.heapify(queue)
     seq = 0
     pole = scenario.poles[0]
