@@ -125,7 +125,12 @@ async def fly_rig(rig: TwinRig, seconds: float, during=None, stats: FlightStats 
     rig.feeder.start()
     task = asyncio.create_task(process.run(stop))
     if during is not None:
-        await during(process)
+        try:
+            await during(process)
+        except BaseException:
+            stop.set()  # the script failed: end the flight (releasing) before reporting it
+            await task
+            raise
     return await task, process
 
 
