@@ -150,3 +150,23 @@ def make_devices(config) -> Devices:
 
 def make_devices_missing(config) -> Devices:
     return Devices(FakeCamera(), FakeRange(), FakeFc(missing=True), pipeline=ScriptedPipeline())
+
+
+def twin_devices(config) -> Devices:
+    """The real device builder with the fake USB camera (streaming a slow approach) and a scripted pipeline; the
+    serial ports in `config` point at twins run by the test."""
+    from faithpilot.app import build_devices
+    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.bench.latency import EventFeeder, encode_chunks
+    from faithpilot.camera import CameraModel
+    from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
+
+    end_us = 8_000_000
+    scene = ApproachScene(speed_mps=0.5, pole_x_m=(-0.3, 0.1), pole_depth_m=8.0, wall_left_depth_m=10.0,
+                          wall_right_depth_m=12.0)
+    events = approach_events(CameraModel.from_settings(config.camera), scene, 0, end_us, jitter_us=20.0, seed=4)
+    backend = FakeDvs240Backend()
+    EventFeeder(backend, encode_chunks(backend.encoder, events, still_imu(0, end_us))).start()
+    devices = build_devices(config, usb_backend=backend)
+    devices.pipeline = ScriptedPipeline()
+    return devices

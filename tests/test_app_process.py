@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -93,3 +94,51 @@ def test_bad_config_exits_2(tmp_path):
     proc, _ = start(tmp_path, "--config", str(bad))
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 2 and "control.rate_hz" in out
+
+
+def test_sigterm_against_the_twins_stops_the_override_at_the_simulated_inav(tmp_path):
+    """`faithpilot run` (real device builder, fake USB camera) flies the MSP iNav twin and the TFMini twin on ptys;
+    after SIGTERM no override frame reaches the twin later than one control period, and the twin hands back."""
+    from faithpilot.bench.latency import MSP_SET_RAW_RC, pilot_frame
+    from faithpilot.config import FaithpilotConfig
+    from faithpilot.sim.devices.inav_twin import InavTwin
+    from faithpilot.sim.devices.tfmini_twin import TfminiTwin
+
+    config = FaithpilotConfig()
+    period_s = 1.0 / config.control.rate_hz
+
+    async def main():
+        inav = InavTwin("msp", box_channel=config.drivers.channels.override_switch_channel)
+        inav.set_pilot(pilot_frame(config))
+        inav.start()
+        tfmini = TfminiTwin(lambda: 1.0)
+        cfg = tmp_path / "twins.toml"
+        cfg.write_text(f'[drivers.flight_controller]\nport = "{inav.path}"\n[drivers.tfmini]\nport = "{tfmini.start()}"\n')
+        env = {**os.environ, "PYTHONPATH": str(TESTS)}
+        env.pop("NOTIFY_SOCKET", None)
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "faithpilot", "run", "--config", str(cfg), "--devices", "test_app_fakes:twin_devices",
+            env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        try:
+            frames = lambda: [c.t_s for c in list(inav.commands) if c.name == MSP_SET_RAW_RC]
+            deadline = time.monotonic() + 30
+            while len(frames()) < 60:  # iNav engages the override after 0.7 s of valid frames
+                assert proc.returncode is None and time.monotonic() < deadline, "the process never flew the twin"
+                await asyncio.sleep(0.05)
+            assert inav.override_active and inav.flying.pitch_us == 1600  # iNav flies our cruise pitch
+            sigterm_s = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            _, err = await asyncio.wait_for(proc.communicate(), 20)
+            await asyncio.sleep(1.2)  # iNav's override timeout (~0.9 s) passes
+            return proc.returncode, err.decode(), sigterm_s, frames(), inav.flying, inav.override_active
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+            inav.close()
+            tfmini.stop()
+
+    code, err, sigterm_s, frames, flying, override_active = asyncio.run(main())
+    assert code == 0, err[-3000:]
+    assert frames[-1] <= sigterm_s + period_s + 0.01
+    assert not override_active and flying.pitch_us == 1500  # handed back to the pilot's sticks
