@@ -197,3 +197,29 @@ def test_sd_notify_ready_and_watchdog():
 def test_notifier_without_socket_is_silent():
     notifier = Notifier({})
     assert not notifier.enabled and not notifier.ready() and not notifier.watchdog(0)
+
+
+def test_status_line_reports_rates_queues_drops_and_latency():
+    from structlog.testing import capture_logs
+
+    config = FaithpilotConfig.model_validate({"logging": {"status_period_s": 0.25}})
+    devices = Devices(FakeCamera(), FakeRange(), FakeFc(), pipeline=ScriptedPipeline())
+    process = FlightProcess(config, devices, notifier=Notifier({}))
+
+    async def main():
+        stop = asyncio.Event()
+        asyncio.get_running_loop().call_later(0.9, stop.set)
+        return await process.run(stop)
+
+    with capture_logs() as logs:
+        assert asyncio.run(main()) == EXIT_OK
+    status = [e for e in logs if e["event"] == "status"]
+    assert len(status) == 3
+    last = status[-1]
+    assert last["rates"]["ticks_per_s"] == pytest.approx(50, rel=0.2)
+    assert last["rates"]["events_per_s"] == pytest.approx(200_000, rel=0.3)  # 200 events per 1 ms read
+    assert last["rates"]["batches_per_s"] == pytest.approx(50, rel=0.3)  # 20 ms slices
+    assert "pipeline_batches" in last["queue_depth"] and isinstance(last["drops"], dict)
+    assert last["pipeline_latency"]["p50_ms"] >= 0 and last["tick_lateness"]["max_ms"] >= 0
+    transitions = [e for e in logs if e["event"] == "transition"]
+    assert transitions[0]["target"] == "CRUISE" and transitions[0]["cause"]
