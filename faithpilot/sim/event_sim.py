@@ -77,6 +77,23 @@ def _crossings(l0, l1, ref, c_on, c_off, last_us, t0_us, t1_us, refractory_us, h
     return t_out[:n], x_out[:n], y_out[:n], p_out[:n]
 
 
+@njit
+def _change_quantile(l0, l1, skip):
+    """The (skip+1)-th largest |l1 - l0|, rounded up to a 1/256 bin (changes beyond 4 count as 4): a one-pass
+    histogram instead of a sort."""
+    n_bins, top = 1024, 4.0
+    hist = np.zeros(n_bins + 1, np.int64)
+    for i in range(l0.shape[0]):
+        d = abs(l1[i] - l0[i])
+        hist[min(int(d * (n_bins / top)), n_bins)] += 1
+    seen = 0
+    for b in range(n_bins, -1, -1):
+        seen += hist[b]
+        if seen > skip:
+            return (b + 1) * (top / n_bins) if b < n_bins else top
+    return 0.0
+
+
 class EventCameraSim:
     """Simulated DVS240 flying through `scene`; the closed loop drives it with `reset` then repeated `advance`.
 
@@ -155,9 +172,7 @@ class EventCameraSim:
         """The step's log-intensity change that sets the render step: the largest over the pixels, ignoring the
         top 0.1 % (a single sub-ray crossing a hard edge jumps a pixel by up to ~1 however short the step, so the
         strict maximum would pin every step at the minimum)."""
-        d = np.abs(l1 - self._log)
-        k = d.size - 1 - d.size // 1000
-        return float(np.partition(d, k)[k])
+        return _change_quantile(self._log, l1, self._log.size // 1000)
 
     def _noise(self, t0_us: int, t1_us: int) -> tuple[np.ndarray, ...]:
         """Background activity and hot pixels in (t0, t1]: Poisson counts, uniform times, random polarity."""

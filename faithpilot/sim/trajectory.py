@@ -84,9 +84,14 @@ class Trajectory:
     def states(self, t_s: np.ndarray) -> BodyStates:
         raise NotImplementedError
 
+    def poses(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N,3) and attitudes (N,3,3) only (what the renderer needs; subclasses skip the rates)."""
+        st = self.states(t_s)
+        return st.position_m, st.r_world_from_body
+
     def pose_at(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
-        st = self.states(np.array([t_us * 1e-6]))
-        return st.position_m[0], st.r_world_from_body[0]
+        pos, rot = self.poses(np.array([t_us * 1e-6]))
+        return pos[0], rot[0]
 
 
 class FlatTrajectory(Trajectory):
@@ -108,6 +113,10 @@ class FlatTrajectory(Trajectory):
         t_s = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         pos, vel, acc = self.kinematics(t_s)
         return BodyStates(t_s, pos, vel, acc, self._attitude(t_s), body_rates(self._attitude, t_s))
+
+    def poses(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, _, acc = self.kinematics(t_s)
+        return pos, flat_attitude(acc, np.full(t_s.shape, self.yaw_rad))
 
 
 class StraightTrajectory(FlatTrajectory):
@@ -247,6 +256,9 @@ class OdaTrajectory(Trajectory):
         from scipy.spatial.transform import Rotation
 
         return (self._r_mean * Rotation.from_rotvec(self._rotvec(np.clip(t_s, 0.0, self.duration_s)))).as_matrix()
+
+    def poses(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._pos(np.clip(t_s, 0.0, self.duration_s)), self._attitude(t_s)
 
     def states(self, t_s: np.ndarray) -> BodyStates:
         t_s = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
