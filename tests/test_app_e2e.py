@@ -19,7 +19,11 @@ from faithpilot.control.state_machine import Mode
 from faithpilot.queues import DROPS
 from test_app_fakes import ScriptedPipeline
 
-CONFIG = FaithpilotConfig()
+#: Freshness limits doubled-ish: the twins, the feeder and the pipeline share this process (and CI shares its cores),
+#: so a starved twin thread must not trip a failsafe the test is not about. Each fault test states its own limit.
+CONFIG = FaithpilotConfig.model_validate({"safety": {
+    "dvs_timeout_ms": 400, "imu_timeout_ms": 300, "tfmini_timeout_ms": 400, "telemetry_timeout_ms": 500,
+    "pipeline_timeout_ms": 600}})
 PERIOD_S = 1.0 / CONFIG.control.rate_hz
 MSP2_INAV_STATUS = 0x2000
 ROLL = 0  # wire order AETR

@@ -17,7 +17,7 @@ from faithpilot.app import Devices
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.fc_link import Telemetry
-from faithpilot.types import make_events
+from faithpilot.types import empty_imu, make_events
 
 
 def now_us() -> int:
@@ -25,29 +25,32 @@ def now_us() -> int:
 
 
 class FakeCamera:
-    """An edge sweeping right at 1000 px/s: `events_per_read` events per 1 ms read, device clock from 0."""
+    """An edge sweeping right at 1000 px/s, `rate_eps` events/s; the device clock runs with real time from the first
+    read (each read covers the time since the previous one, however late the loop ran it)."""
 
-    def __init__(self, events_per_read: int = 200, read_period_s: float = 0.001):
-        self.events_per_read = events_per_read
+    def __init__(self, rate_eps: float = 200_000.0, read_period_s: float = 0.001):
+        self.rate_eps = rate_eps
         self.read_period_s = read_period_s
         self.unplugged = False
-        self.t_us = 0
+        self.delivered = 0
 
     async def run(self, on_data) -> None:
-        n = self.events_per_read
-        imu = np.zeros(1, dtype=[("t_us", "i8"), ("ax_mps2", "f8"), ("ay_mps2", "f8"), ("az_mps2", "f8"),
-                                 ("gx_radps", "f8"), ("gy_radps", "f8"), ("gz_radps", "f8"), ("temp_c", "f4")])
+        start_s = time.monotonic()
+        t_us = 0
         while True:
             await asyncio.sleep(self.read_period_s)
-            if self.unplugged:
+            now_us = int((time.monotonic() - start_s) * 1e6)
+            n = int((now_us - t_us) * self.rate_eps * 1e-6)
+            if self.unplugged or n == 0:
+                t_us = now_us if self.unplugged else t_us
                 continue
-            t = self.t_us + np.linspace(0, 1000, n, endpoint=False).astype(np.int64)
-            x = (t // 1000) % 240
-            events = make_events(t, x, np.arange(n) % 180, np.ones(n))
-            imu_now = imu.copy()
-            imu_now["t_us"] = self.t_us
-            self.t_us += 1000
-            on_data(events, imu_now)
+            t = t_us + np.linspace(0, now_us - t_us, n, endpoint=False).astype(np.int64)
+            events = make_events(t, (t // 1000) % 240, np.arange(n) % 180, np.ones(n))
+            imu = empty_imu(1)
+            imu["t_us"] = t_us
+            t_us = now_us
+            self.delivered += n
+            on_data(events, imu)
 
 
 class FakeRange:

@@ -217,8 +217,9 @@ def test_status_line_reports_rates_queues_drops_and_latency():
     assert len(status) == 3
     last = status[-1]
     assert last["rates"]["ticks_per_s"] == pytest.approx(50, rel=0.2)
-    assert last["rates"]["events_per_s"] == pytest.approx(200_000, rel=0.3)  # 200 events per 1 ms read
-    assert last["rates"]["batches_per_s"] == pytest.approx(50, rel=0.3)  # 20 ms slices
+    assert last["rates"]["events_per_s"] == pytest.approx(200_000, rel=0.3)  # the fake's rate
+    assert last["rates"]["batches_per_s"] == pytest.approx(50, rel=0.3)  # 20 ms slices of device time
+    assert process.stats.totals["events"] == devices.camera.delivered
     assert "pipeline_batches" in last["queue_depth"] and isinstance(last["drops"], dict)
     assert last["pipeline_latency"]["p50_ms"] >= 0 and last["tick_lateness"]["max_ms"] >= 0
     transitions = [e for e in logs if e["event"] == "transition"]
