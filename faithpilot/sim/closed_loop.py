@@ -2,10 +2,12 @@
 
 The world is a scene, the vehicle model, the event-camera simulator, the IMU simulator and a TFMini reading of the
 vehicle's height. The flight code is the real one: `FlightCore` (state machine, altitude hold, failsafe) and
-`run_batch` (the vision pipeline), driven in virtual time exactly as the flight process drives them: the same batch
-slicing (pipeline.batch_ms of events), the same control rate (control.rate_hz), telemetry at
-drivers.flight_controller.telemetry_rate_hz, TFMini frames at sim.scenario.tfmini_rate_hz, and a batch's decision
-reaching the core sim.scenario.pipeline_latency_ms after the batch ends. Deterministic and seeded: the same
+`run_batch` (the vision pipeline), driven in virtual time as the flight process (faithpilot.app) drives them: camera
+reads every sim.scenario.camera_read_ms cut into batches by the app's own EventBatcher (pipeline.batch_ms slices of
+event time with their gyro history), DVS/IMU freshness marked at each read, TFMini frames at
+sim.scenario.tfmini_rate_hz observed on arrival, telemetry (drivers.flight_controller.telemetry_rate_hz) and pilot
+frames handed to the core at the next control tick (control.rate_hz), and a batch's decision reaching the core
+sim.scenario.pipeline_latency_ms after the read that completed it. Deterministic and seeded: the same
 scenario and config give the same flight, faster than real time.
 
 A flight ends past the pole, on contact (the prop disc touches the pole), or after max_duration_s, with a verdict:
@@ -204,11 +206,12 @@ def judge(min_distance_m: float, avoid_started: bool, vehicle_width_m: float) ->
 
 # ----- virtual-time driver ----------------------------------------------------------------------------------------
 # Stream order at equal times: sensors first, then the pipeline, then the control tick that uses them.
-_RANGE, _TELEMETRY, _PILOT, _BATCH, _DECISION, _TICK = range(6)
+_RANGE, _TELEMETRY, _PILOT, _CAMERA, _DECISION, _TICK = range(6)
 
 
 def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool = False) -> FlightResult:
     """One deterministic flight in virtual time. keep_inputs=True keeps everything `faithpilot replay` needs."""
+    from faithpilot.control.batching import EventBatcher
     from faithpilot.pipeline.batch import PipelineState, run_batch  # heavy (numba): imported only when flying
 
     wall0 = time.perf_counter()
@@ -217,11 +220,15 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
     recorder = Recorder("closed_loop", config.model_dump(mode="json"), scenario.to_dict(), keep_inputs=keep_inputs)
     core = RecordingCore(FlightCore(config), recorder)
     pipeline = PipelineState.create(config)
+    # The flight process's own slicer: batch_ms slices of event time, each with its gyro history.
+    batcher = EventBatcher(round(config.pipeline.batch_ms * 1000), config.pipeline.derotation.gyro_window_us)
+    latest_telemetry = latest_pilot = None
+    seen_telemetry = seen_pilot = None
 
     periods_us = {
         _RANGE: round(1e6 / config.sim.scenario.tfmini_rate_hz),
         _TELEMETRY: round(1e6 / config.drivers.flight_controller.telemetry_rate_hz),
-        _BATCH: round(config.pipeline.batch_ms * 1000),
+        _CAMERA: round(config.sim.scenario.camera_read_ms * 1000),
         _TICK: round(1e6 / config.control.rate_hz),
     }
     if backend == "mavlink":
@@ -257,23 +264,32 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
         if kind == _RANGE:
             core.observe_range(t_us, world.range_m())
         elif kind == _TELEMETRY:
-            core.observe_telemetry(world.telemetry(t_us, backend))
+            latest_telemetry = world.telemetry(t_us, backend)
         elif kind == _PILOT:
-            core.observe_pilot(t_us, world.pilot_frame)
-        elif kind == _BATCH:
+            latest_pilot = (t_us, world.pilot_frame)
+        elif kind == _CAMERA:
+            # As the app's camera callback: freshness at the read, then whatever batches the read completed.
             events, imu = world.read_camera(t_us)
             if events.size:
                 core.observe_dvs(t_us)
             if imu.size:
                 core.observe_imu(t_us)
-            index = recorder.batch(events, imu)
-            result = run_batch(events, imu, pipeline, config)
-            seq += 1
-            heapq.heappush(queue, (t_us + latency_us, _DECISION, seq, (index, result)))
+            for batch in batcher.push(events, imu, t_us):
+                index = recorder.batch(batch.events, batch.imu)
+                result = run_batch(batch.events, batch.imu, pipeline, config)
+                seq += 1
+                heapq.heappush(queue, (t_us + latency_us, _DECISION, seq, (index, result)))
         elif kind == _DECISION:
             index, result = payload
             core.observe_batch(t_us, index, result)
         elif kind == _TICK:
+            # As the app's control task: the newest telemetry and pilot frame are handed over at the tick.
+            if latest_telemetry is not None and latest_telemetry is not seen_telemetry:
+                core.observe_telemetry(latest_telemetry)
+                seen_telemetry = latest_telemetry
+            if latest_pilot is not None and latest_pilot is not seen_pilot:
+                core.observe_pilot(*latest_pilot)
+                seen_pilot = latest_pilot
             command = core.tick(t_us)
             # iNav flies our override, or the pilot's sticks once we release.
             world.vehicle.set_rc(world.pilot_frame if isinstance(command, Release) else command)

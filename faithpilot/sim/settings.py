@@ -106,6 +106,8 @@ class ScenarioSettings(Section):
     #: Virtual time (--fast): a batch's decision reaches the flight core this long after the batch's end, ms
     #: (the pipeline's compute time on the companion computer; `faithpilot bench batch` measures it).
     pipeline_latency_ms: float = Field(5.0, ge=0.0, le=100.0)
+    #: Virtual time: the camera is read (one USB transfer's worth of events and IMU) this often, ms.
+    camera_read_ms: float = Field(5.0, gt=0.0, le=50.0)
     #: TFMini frame rate of the simulated lidar, Hz (the sensor's default is 100).
     tfmini_rate_hz: float = Field(100.0, ge=1.0, le=1000.0)
     #: Factor on every texture density of the scene (1 = the scene's own; lower = plainer surfaces).
