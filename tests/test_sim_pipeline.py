@@ -33,7 +33,9 @@ class Spin(Trajectory):
                           body_rates(self._attitude, t_s))
 
 
-@pytest.mark.parametrize("axis, expected_cam", [((0, 0, 1), (0, -1, 0)), ((0, 1, 0), (-1, 0, 0)), ((1, 0, 0), (0, 0, 1))])
+# body FLU yaw / pitch / roll rates -> optical (x right, y down, z forward) rates
+@pytest.mark.parametrize("axis, expected_cam", [((0, 0, 1), (0, -1, 0)), ((0, 1, 0), (-1, 0, 0)),
+                                                 ((1, 0, 0), (0, 0, 1))])
 def test_rendered_rotation_derotates_to_near_zero_flow(axis, expected_cam):
     cfg = load_config()
     camera = CameraModel()
