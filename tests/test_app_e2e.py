@@ -124,7 +124,7 @@ def test_pilot_switch_mid_avoid_released_within_one_tick():
             await wait_mode(process, Mode.AVOID)
             await asyncio.sleep(0.4)
             marks["switch_s"] = time.monotonic()  # the twin records on this clock
-            rig.inav.set_pilot(pilot_frame(CONFIG, override_on=False))
+            rig.set_pilot(pilot_frame(rig.config, override_on=False))
             await wait_mode(process, Mode.MANUAL)
 
         return script
@@ -198,3 +198,34 @@ def test_garbage_on_serial_lines_is_dropped_and_flight_goes_on():
     assert code == 0 and process.core.mode is Mode.CRUISE
     assert [t.target for t in process.core.history] == [Mode.CRUISE]
     assert sum(DROPS.values()) > before
+
+
+def test_mavlink_pilot_switch_passes_the_pilot_through_within_one_tick():
+    """MAVLink backend: faithpilot is iNav's only receiver and reads the pilot's CRSF receiver. Flipping the override
+    switch hands the sticks to the pilot on the next control tick: iNav then gets the pilot's own channels."""
+    config = CONFIG.model_copy(update={"drivers": CONFIG.drivers.model_copy(update={
+        "flight_controller": CONFIG.drivers.flight_controller.model_copy(update={"backend": "mavlink"})})})
+    events, imu = edge_stream(4_000_000)
+    marks = {}
+
+    def during(rig):
+        async def script(process):
+            await wait_mode(process, Mode.CRUISE)
+            await asyncio.sleep(0.4)
+            marks["switch_s"] = time.monotonic()
+            rig.set_pilot(pilot_frame(rig.config, override_on=False, throttle_us=1300))
+            await wait_mode(process, Mode.MANUAL)
+
+        return script
+
+    code, process, rig = run(lambda: TwinRig(config, events, imu, pipeline=ScriptedPipeline()), 2.4, during)
+    assert code == 0
+    frames = rig.rc_commands()
+    before = [w for t, w in frames if t < marks["switch_s"]]
+    assert before[-1][1] == 1600 and before[-1][4] == 1800  # cruise pitch, the pilot's arm channel passed on
+    after = [(t, w) for t, w in frames if t >= marks["switch_s"]]
+    pilot_s = next(t for t, w in after if (w[1], w[2]) == (1500, 1300))  # pitch, throttle: the pilot's
+    crsf_period_s = 1.0 / 150.0
+    assert pilot_s - marks["switch_s"] <= PERIOD_S + crsf_period_s + 0.01
+    assert all((w[1], w[2]) == (1500, 1300) for t, w in after if t > pilot_s)  # pure pass-through from then on
+    assert process.core.history[-1].cause == "override switch on pilot"

@@ -67,49 +67,70 @@ class EventFeeder(threading.Thread):
 
 
 def pilot_frame(config: FaithpilotConfig, override_on: bool = True, armed: bool = True, throttle_us: int = 1450) -> RcFrame:
-    """The pilot's sticks and switches: arm channel and the MSP RC OVERRIDE box switch (high = on)."""
+    """The pilot's sticks and switches: the arm channel, and the override switch with faithpilot allowed to fly
+    (`override_on`). MSP: the switch drives iNav's MSP RC OVERRIDE box (high = on). MAVLink: faithpilot reads it on
+    CRSF and high (above override_switch_pilot_above_us) means the pilot flies."""
     ch = config.drivers.channels
+    high = override_on == (config.drivers.flight_controller.backend == "msp")
     aux = [1000] * (ch.count - 4)
     aux[ch.arm_channel - 5] = 1800 if armed else 1000
-    aux[ch.override_switch_channel - 5] = 1800 if override_on else 1000
+    aux[ch.override_switch_channel - 5] = 1800 if high else 1000
     return RcFrame(throttle_us=throttle_us, aux_us=tuple(aux))
 
 
 class TwinRig:
-    """The simulated devices, and `config` pointing the flight process at them. Create it inside a running loop;
-    `close()` it afterwards. Faults: `camera_backend.unplug()`, `feeder.paused`, `tfmini.set_silent()`,
-    `inav.silent`, `inav.set_pilot(...)`, bytes written to `inav.master` reach the link as garbage."""
+    """The simulated devices, and `config` pointing the flight process at them; the devices come from the real
+    `build_devices` with the fake USB backend. Create it inside a running loop; `close()` it afterwards.
+    Faults: `camera_backend.unplug()`, `feeder.paused`, `tfmini.set_silent()`, `inav.silent`, the pilot's switch
+    (`set_pilot`), bytes written to `inav.master` reach the link as garbage."""
 
     def __init__(self, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None):
-        from faithpilot.drivers.dvs240 import Dvs240Source
-        from faithpilot.drivers.inav_msp import MspLink
-        from faithpilot.drivers.tfmini import TfminiSource
+        from faithpilot.app import build_devices
+        from faithpilot.sim.devices.crsf_twin import CrsfTwin
         from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
         from faithpilot.sim.devices.inav_twin import InavTwin
         from faithpilot.sim.devices.tfmini_twin import TfminiTwin
 
         d = config.drivers
-        self.inav = InavTwin("msp", channels=d.channels, msp_override_channels=d.flight_controller.msp_override_mask,
+        self.backend = d.flight_controller.backend
+        self.inav = InavTwin(self.backend, channels=d.channels, msp_override_channels=d.flight_controller.msp_override_mask,
                              box_channel=d.channels.override_switch_channel)
-        self.inav.set_pilot(pilot_frame(config))
         self.inav.start()
+        self.crsf = CrsfTwin(channels=d.channels) if self.backend == "mavlink" else None
         self.height_m = config.control.altitude.target_m
         self.tfmini = TfminiTwin(lambda: self.height_m)
         ports = {"flight_controller": {"port": self.inav.path}, "tfmini": {"port": self.tfmini.start()}}
+        if self.crsf is not None:
+            self.crsf.start()
+            ports["crsf"] = {"port": self.crsf.path}
+        self.set_pilot(pilot_frame(config))
         drivers = d.model_copy(update={k: getattr(d, k).model_copy(update=v) for k, v in ports.items()})
         self.config = config.model_copy(update={"drivers": drivers})
         self.camera_backend = FakeDvs240Backend()
         self.feeder = EventFeeder(self.camera_backend, encode_chunks(self.camera_backend.encoder, events, imu))
-        self.devices = Devices(Dvs240Source(drivers.dvs, self.camera_backend), TfminiSource(drivers.tfmini),
-                               MspLink(drivers.flight_controller, drivers.channels), pipeline=pipeline)
+        self.devices = build_devices(self.config, usb_backend=self.camera_backend)
+        self.devices.pipeline = pipeline
+
+    def set_pilot(self, frame: RcFrame) -> None:
+        """The pilot's transmitter: on iNav's own receiver (MSP) or on faithpilot's CRSF receiver (MAVLink)."""
+        if self.crsf is None:
+            self.inav.set_pilot(frame)
+        else:
+            self.crsf.set_frame(frame)
 
     def rc_commands(self) -> list[tuple[float, tuple[int, ...]]]:
-        """(monotonic s, wire-order µs) of every MSP_SET_RAW_RC the simulated iNav received."""
-        return [(c.t_s, _u16_le(c.message.payload)) for c in list(self.inav.commands) if c.name == MSP_SET_RAW_RC]
+        """(monotonic s, wire-order µs) of every RC frame the simulated iNav received (MSP_SET_RAW_RC or
+        RC_CHANNELS_OVERRIDE)."""
+        if self.backend == "msp":
+            return [(c.t_s, _u16_le(c.message.payload)) for c in list(self.inav.commands) if c.name == MSP_SET_RAW_RC]
+        return [(c.t_s, tuple(getattr(c.message, f"chan{i}_raw") for i in range(1, 9)))
+                for c in list(self.inav.commands) if c.name == "RC_CHANNELS_OVERRIDE"]
 
     def close(self) -> None:
         self.feeder.stop()
         self.tfmini.stop()
+        if self.crsf is not None:
+            self.crsf.close()
         self.inav.close()
 
 
