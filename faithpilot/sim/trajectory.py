@@ -43,13 +43,6 @@ class BodyStates:
     omega_body_radps: np.ndarray
 
 
-def _rot_z(yaw_rad: np.ndarray) -> np.ndarray:
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    out = np.zeros(np.shape(yaw_rad) + (3, 3))
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
-    return out
-
-
 def flat_attitude(accel_mps2: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
     """Quadrotor attitude (N,3,3) whose thrust axis (body z) points along a - g and whose heading is yaw."""
     thrust = accel_mps2 + np.array([0.0, 0.0, GRAVITY_MPS2])
