@@ -28,7 +28,6 @@ import structlog
 
 from faithpilot.config import ConfigError, FaithpilotConfig, load_config
 from faithpilot.control.batching import Batch, EventBatcher
-from faithpilot.control.commands import Release
 from faithpilot.control.core import FlightCore
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing

@@ -15,11 +15,10 @@ import argparse
 import asyncio
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
-from faithpilot.app import Devices, FlightProcess, FlightStats
+from faithpilot.app import FlightProcess, FlightStats
 from faithpilot.config import FaithpilotConfig
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sdnotify import Notifier
