@@ -10,6 +10,11 @@ frames handed to the core at the next control tick (control.rate_hz), and a batc
 sim.scenario.pipeline_latency_ms after the read that completed it. Deterministic and seeded: the same
 scenario and config give the same flight, faster than real time.
 
+Usage: `faithpilot sim [--offset M] [--seed S] [--record FILE]` for one flight (summary, timeline, out/sim/flight.png),
+`faithpilot sim --trials N [--jobs J] [--seed S] [--low-texture]` for a campaign (faithpilot.sim.campaign).
+Only the virtual-time driver exists; running the real flight process (faithpilot.app) against the device twins in
+real time is not implemented yet.
+
 A flight ends past the pole, on contact (the prop disc touches the pole), or after max_duration_s, with a verdict:
 "collided", "avoided" (an avoidance started and nothing was hit), or "no decision".
 """
@@ -349,7 +354,9 @@ def summary_lines(result: FlightResult) -> list[str]:
 # ----- CLI ---------------------------------------------------------------------------------------------------------
 def add_arguments(parser) -> None:
     parser.add_argument("--config", help="config file (TOML); default: built-in defaults")
-    parser.add_argument("--fast", action="store_true", help="virtual time: step world and flight code deterministically")
+    # Virtual time is the only driver so far (the real-time run of faithpilot.app against the twins is not built):
+    # --fast is accepted so scripts can ask for it explicitly, and is what runs either way.
+    parser.add_argument("--fast", action="store_true", help="virtual time, deterministic (the default and only mode)")
     parser.add_argument("--out", default="out/sim", help="output directory (PNG, recordings, campaign CSV)")
     parser.add_argument("--scene", help="scene name or path (default: sim.scenario.scene)")
     parser.add_argument("--offset", type=float, default=0.0, help="pole offset from the course, m (+ = left)")

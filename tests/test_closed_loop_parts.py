@@ -1,0 +1,85 @@
+"""The closed loop's small parts against hand-computed values: campaign scoring, the IMU seen from the vehicle's
+states, the lidar's slant range, iNav's telemetry conventions, and the simulated pilot's sticks."""
+
+import math
+
+import numpy as np
+import pytest
+
+from faithpilot.config import FaithpilotConfig
+from faithpilot.drivers.channels import RcFrame
+from faithpilot.sim.campaign import TrialOutcome, rates, report_lines
+from faithpilot.sim.closed_loop import imu_window, pilot_cruise_frame
+from faithpilot.sim.settings import ImuSimSettings, VehicleSettings
+from faithpilot.sim.vehicle import GRAVITY_MPS2, Vehicle, VehicleInit
+
+
+def _outcome(i, kind, verdict, avoid):
+    return TrialOutcome(i, kind, False, verdict, avoid, 1.0, 0.0, 1.5, 0.0, 3.0, 10.0, "end", 2.0 if avoid else math.nan, "")
+
+
+def test_campaign_rates_count_courses_and_passes_separately():
+    outcomes = [
+        _outcome(0, "collision", "avoided", True),
+        _outcome(1, "collision", "collided", True),
+        _outcome(2, "collision", "collided", False),
+        _outcome(3, "collision", "avoided", True),
+        _outcome(4, "near_pass", "no decision", False),
+        _outcome(5, "near_pass", "avoided", True),
+    ]
+    r = rates(outcomes)
+    assert (r.collision_courses, r.avoided, r.collided, r.near_passes, r.false_alarms) == (4, 2, 2, 2, 1)
+    assert r.success_rate == 0.5 and r.false_alarm_rate == 0.5
+    text = "\n".join(report_lines(outcomes, "unit"))
+    assert "2/4 = 50.0 %" in text and "1/2 = 50.0 %" in text and "20/25 = 80 %" in text
+
+
+def _hover_states(roll_us=1500):
+    v = Vehicle(VehicleSettings(), 30.0, VehicleInit(position_m=(0.0, 0.0, 1.0)))
+    first = v.snapshot()
+    v.set_rc(RcFrame(roll_us=roll_us, throttle_us=VehicleSettings().hover_throttle_us))
+    return np.concatenate([first, v.step_to(50_000)])
+
+
+def test_imu_at_hover_reads_gravity_up_in_the_libcaer_frame():
+    imu = imu_window(_hover_states(), 0, 50_000, ImuSimSettings(rate_hz=1000.0), noise=None)
+    assert len(imu) == 50 and imu["t_us"][0] == 1000 and imu["t_us"][-1] == 50_000
+    # libcaer: y up, so a hovering camera reads +1 g on y and nothing else.
+    np.testing.assert_allclose(imu["ay_mps2"], GRAVITY_MPS2, atol=1e-9)
+    np.testing.assert_allclose(imu["ax_mps2"], 0.0, atol=1e-9)
+    np.testing.assert_allclose(imu["gz_radps"], 0.0, atol=1e-12)
+
+
+def test_imu_sees_a_roll_right_about_the_lens_axis():
+    states = _hover_states(roll_us=2000)
+    imu = imu_window(states, 0, 50_000, ImuSimSettings(rate_hz=1000.0), noise=None)
+    # Body roll rate p (about body x = the lens axis) is the libcaer z gyro; interpolated between 400 Hz steps.
+    np.testing.assert_allclose(imu["gz_radps"][-1], states["p_radps"][-1], rtol=1e-6)
+    assert imu["gz_radps"].min() > 0.0
+
+
+def test_pilot_frame_cruises_armed_with_the_switch_on_faithpilot():
+    cfg = FaithpilotConfig()
+    frame = pilot_cruise_frame(cfg)
+    ch = cfg.drivers.channels
+    assert frame.channel_us(ch.arm_channel) == 2000
+    assert frame.channel_us(ch.override_switch_channel) <= ch.override_switch_pilot_above_us
+    expected_pitch_us = 1500 + round(cfg.control.cruise_pitch_deg / cfg.control.max_angle_deg * 500)
+    assert frame.pitch_us == expected_pitch_us and frame.roll_us == 1500
+    assert frame.throttle_us == cfg.sim.vehicle.hover_throttle_us
+
+
+@pytest.mark.parametrize("roll_deg, pitch_deg", [(0.0, 0.0), (20.0, 6.0)])
+def test_world_telemetry_and_lidar_conventions(roll_deg, pitch_deg):
+    from faithpilot.sim.closed_loop import World
+
+    world = World.__new__(World)  # only the vehicle matters here: no renderer needed
+    v = Vehicle(VehicleSettings(), 30.0, VehicleInit(position_m=(0.0, 0.0, 1.2), yaw_rad=0.5))
+    v.roll, v.pitch = math.radians(roll_deg), math.radians(pitch_deg)
+    world.vehicle = v
+    tel = world.telemetry(123, "msp")
+    # iNav headings grow clockwise; our yaw grows counter-clockwise.
+    assert tel.yaw_rad == pytest.approx(-0.5) and tel.roll_rad == pytest.approx(v.roll)
+    assert tel.override_mode_active is True and world.telemetry(1, "mavlink").override_mode_active is None
+    expected = 1.2 / (math.cos(v.roll) * math.cos(v.pitch))
+    assert world.range_m() == pytest.approx(expected)
