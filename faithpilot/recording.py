@@ -168,6 +168,8 @@ class Recorder:
     rc_out: list = field(default_factory=list)
     _n_events: int = 0
     _n_imu: int = 0
+    #: (batch index, result) of the newest batch run by `recording_pipeline`.
+    last_result: tuple | None = None
 
     def call(self, kind: str, t_us: int, index: int = -1) -> None:
         self.calls.append((KIND[kind], int(t_us), int(index)))
@@ -230,6 +232,27 @@ class Recorder:
         return path
 
 
+def recording_pipeline(pipeline, recorder: Recorder):
+    """Wrap the flight process's pipeline callable, (events, imu) -> result, so each batch it runs is recorded.
+
+    Recording a flight of faithpilot.app (one pipeline worker, results handed to the core in order):
+
+        recorder = Recorder("app", config.model_dump(mode="json"))
+        process = FlightProcess(config, devices, core=RecordingCore(FlightCore(config), recorder),
+                                pipeline=recording_pipeline(make_pipeline(config), recorder))
+        ...  # run it, then
+        recorder.save(path, transition_dicts(process.core.history))
+    """
+
+    def run(events: np.ndarray, imu: np.ndarray):
+        index = recorder.batch(events, imu)
+        result = pipeline(events, imu)
+        recorder.last_result = (index, result)
+        return result
+
+    return run
+
+
 def transition_dicts(history) -> list[dict]:
     """FlightCore history (state_machine.Transition) -> plain dicts for the header and the plot."""
     return [
@@ -278,6 +301,13 @@ class RecordingCore:
         """The decision of a recorded batch (see Recorder.batch) reaches the core."""
         self.recorder.decision(batch_index, t_us, result)
         self.core.observe_decision(t_us, result.decision)
+
+    def observe_decision(self, t_us: int, decision) -> None:
+        """The flight process's path: the decision of the batch that `recording_pipeline` ran last."""
+        last = self.recorder.last_result
+        if last is None or last[1].decision is not decision:
+            raise RuntimeError("RecordingCore.observe_decision needs the pipeline wrapped by recording_pipeline()")
+        self.observe_batch(t_us, *last)
 
     def tick(self, now_us: int):
         command = self.core.tick(now_us)

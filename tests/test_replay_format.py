@@ -129,3 +129,22 @@ def test_oda_folder_replays_with_foe_scored_against_mocap(shared_data, tmp_path)
     np.testing.assert_array_equal(scored, both)
     with pytest.raises(ValueError, match="dvs.csv"):
         load_oda_folder(tmp_path / "missing")
+
+
+def test_the_flight_process_path_records_each_pipeline_batch(tmp_path):
+    from faithpilot.recording import recording_pipeline
+
+    recorder = Recorder("app", {})
+    core = RecordingCore(_FakeCore(), recorder)
+    results = iter([_Result(False), _Result(True)])
+    pipeline = recording_pipeline(lambda events, imu: next(results), recorder)
+    for t in (10, 20):
+        result = pipeline(make_events([t], [1], [1], [1]), np.zeros(1, IMU_DTYPE))
+        core.observe_decision(t + 3, result.decision)
+        core.tick(t + 5)
+    rec = load_recording(recorder.save(tmp_path / "app.npz", []))
+    assert rec["batches"]["t_us"].tolist() == [13, 23]
+    assert rec["batches"]["collision"].tolist() == [False, True]
+    assert rec.batch_inputs(1)[0]["t_us"].tolist() == [20]
+    with pytest.raises(RuntimeError, match="recording_pipeline"):
+        core.observe_decision(30, _Result(True).decision)
