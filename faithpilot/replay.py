@@ -212,6 +212,9 @@ def _print_dataset(result: DatasetReplay) -> None:
 
 
 def run(args) -> int:
+    from faithpilot.logs import configure_logging
+
+    configure_logging("console", "warning")
     path = Path(args.path)
     try:
         config = load_config(args.config)
