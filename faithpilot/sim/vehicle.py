@@ -19,8 +19,7 @@ import numpy as np
 
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sim.settings import VehicleSettings
-
-from faithpilot.sim.trajectory import GRAVITY_MPS2  # noqa: E402  (one value of g for the whole simulator)
+from faithpilot.sim.trajectory import GRAVITY_MPS2  # one value of g for the whole simulator
 
 #: One integration step of the vehicle: pose, velocity, body rates and specific force (accelerometer reading
 #: without noise, body frame), all in the units of their names.
