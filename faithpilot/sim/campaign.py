@@ -80,8 +80,9 @@ def _run_trial_packed(packed: tuple) -> TrialOutcome:
     from faithpilot.logs import configure_logging
 
     config_dict, seed, index, low_texture = packed
-    # Workers start fresh (spawn): without this every transition of every trial would scroll past the bar.
-    configure_logging("console", "warning")
+    # Workers start fresh (spawn): without this every transition (and each flight's start-up freshness warning,
+    # before the first batch arrives) would scroll past the bar; the CSV holds each trial's outcome.
+    configure_logging("console", "error")
     return run_trial(FaithpilotConfig.model_validate(config_dict), seed, index, low_texture)
 
 
