@@ -43,6 +43,13 @@ async def running(twin: InavTwin, link):
         twin.close()
 
 
+async def commanding(link, frame: RcFrame, rate_hz: float = 50.0) -> None:
+    """Call send_rc at the control rate, as the flight loop does (a single call is released after 5 periods)."""
+    while True:
+        await link.send_rc(frame)
+        await asyncio.sleep(1.0 / rate_hz)
+
+
 def _msp_link(twin: InavTwin, **overrides) -> MspLink:
     return MspLink(FlightControllerSettings(port=twin.path, **overrides), CH)
 
@@ -55,7 +62,7 @@ def test_override_applies_only_with_box_active_and_is_handed_back_after_release(
         twin.set_pilot(BOX_OFF)
         link = _msp_link(twin)
         async with running(twin, link):
-            await link.send_rc(ours)
+            control = asyncio.create_task(commanding(link, ours))
             assert await wait_until(lambda: link.telemetry is not None, 2.0)
             await asyncio.sleep(1.0)
             assert link.telemetry.override_mode_active is False
@@ -70,6 +77,7 @@ def test_override_applies_only_with_box_active_and_is_handed_back_after_release(
             sent = [c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC]
             gaps = [b.t_s - a.t_s for a, b in zip(sent, sent[1:])]
             assert max(gaps) < 0.2  # never long enough for iNav to call the override link lost
+            control.cancel()
             await link.release()
             released_at = time.monotonic()
             await asyncio.sleep(0.5)
@@ -93,8 +101,9 @@ def test_iNav_hands_back_when_faithpilot_dies():
         link = _msp_link(twin)
         task = asyncio.create_task(link.run())
         try:
-            await link.send_rc(RcFrame(throttle_us=1420))
+            control = asyncio.create_task(commanding(link, RcFrame(throttle_us=1420)))
             assert await wait_until(lambda: twin.flying.throttle_us == 1420, 2.0)
+            control.cancel()
             task.cancel()  # the companion process stops: no release(), the port just goes quiet
             with contextlib.suppress(asyncio.CancelledError):
                 await task
@@ -171,3 +180,27 @@ def test_arm_channel_in_the_mask_is_refused():
         MspLink(FlightControllerSettings(msp_override_mask=0b11111), CH)
     with pytest.raises(ValueError, match="beyond the 8"):
         MspLink(FlightControllerSettings(msp_override_mask=1 << 9), CH)
+
+
+def test_a_stalled_caller_is_released_by_the_link_itself():
+    """The keep-alive bridges jitter only: with no send_rc for 5 RC periods the link stops overriding."""
+
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_ON)
+        link = _msp_link(twin)
+        async with running(twin, link):
+            control = asyncio.create_task(commanding(link, RcFrame(roll_us=1800, throttle_us=1420)))
+            assert await wait_until(lambda: twin.flying.roll_us == 1800, 2.0)
+            control.cancel()  # the control loop hangs; the process and the link stay up
+            stalled_at = time.monotonic()
+            assert await wait_until(lambda: link.stale_command_releases == 1, 0.5)
+            released_after_s = time.monotonic() - stalled_at
+            n_sent = len([c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC])
+            await asyncio.sleep(0.2)
+            assert len([c for c in twin.commands if c.name == msp.MSP_SET_RAW_RC]) == n_sent
+            assert await wait_until(lambda: twin.flying.roll_us == BOX_ON.roll_us, 2.0)  # iNav hands back
+            return released_after_s
+
+    released_after_s = asyncio.run(main())
+    assert 0.09 < released_after_s < 0.3

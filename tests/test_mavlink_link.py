@@ -16,7 +16,7 @@ from faithpilot.queues import DROPS
 from faithpilot.sim.devices.crsf_twin import CrsfTwin
 from faithpilot.sim.devices.inav_twin import InavTwin
 
-from test_inav_twin_msp import running, wait_until
+from test_inav_twin_msp import commanding, running, wait_until
 
 CH = ChannelSettings()
 
@@ -32,7 +32,7 @@ def test_rc_reaches_the_twin_in_wire_order_and_arm_stays_off_without_a_pilot():
         twin = InavTwin("mavlink")
         link = _link(twin)
         async with running(twin, link):
-            await link.send_rc(ours)
+            asyncio.create_task(commanding(link, ours))
             assert await wait_until(lambda: not twin.failsafe, 2.0)  # 0.7 s of frames to leave RX failsafe
             overrides = [c.message for c in twin.commands if c.name == "RC_CHANNELS_OVERRIDE"]
             return twin.flying, overrides[-1], [c.t_s for c in twin.commands if c.name == "RC_CHANNELS_OVERRIDE"]
@@ -57,7 +57,7 @@ def test_telemetry_streams_heartbeat_and_requests():
         twin.set_rates(0.3, -0.4, 0.05)
         link = _link(twin, telemetry_rate_hz=20.0)
         async with running(twin, link):
-            await link.send_rc(RcFrame(throttle_us=1300))
+            asyncio.create_task(commanding(link, RcFrame(throttle_us=1300)))
             assert await wait_until(lambda: link.telemetry is not None and link.telemetry.rc is not None
                                     and not math.isnan(link.telemetry.roll_rad), 2.0)
             await asyncio.sleep(1.1)
@@ -89,11 +89,12 @@ def test_release_passes_the_pilots_crsf_channels_through_unchanged():
             async with running(inav, link):
                 assert await wait_until(lambda: not inav.failsafe, 2.0)  # released from the start: pilot flies
                 assert inav.flying == pilot
-                await link.send_rc(RcFrame(throttle_us=1450, aux_us=(1000, 1000)))
+                control = asyncio.create_task(commanding(link, RcFrame(throttle_us=1450, aux_us=(1000, 1000))))
                 assert await wait_until(lambda: inav.flying.throttle_us == 1450, 0.5)
                 assert inav.flying.channel_us(5) == 2000  # still armed: the pilot's arm switch passes through
                 assert inav.armed
                 radio.silent = True  # no new pilot frame: release() itself must hand the latest one over
+                control.cancel()
                 await link.release()
                 assert await wait_until(lambda: inav.flying == pilot, 0.5)
                 radio.silent = False
@@ -114,7 +115,7 @@ def test_garbage_and_silence_from_the_fc():
         twin = InavTwin("mavlink")
         link = _link(twin, link_timeout_ms=300)
         async with running(twin, link):
-            await link.send_rc(RcFrame())
+            asyncio.create_task(commanding(link, RcFrame()))
             assert await wait_until(lambda: link.link_ok, 2.0)
             before = sum(v for k, v in DROPS.items() if k.startswith("inav_mavlink."))
             for _ in range(20):

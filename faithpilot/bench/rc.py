@@ -74,7 +74,8 @@ class _Watch:
 
 async def _wait(future: asyncio.Future, timeout_s: float = SAMPLE_TIMEOUT_S) -> float | None:
     try:
-        return await asyncio.wait_for(future, timeout_s)
+        async with asyncio.timeout(timeout_s):
+            return await future
     except TimeoutError:
         return None
 
@@ -91,9 +92,13 @@ async def round_trip(backend: str, samples: int) -> tuple[list[float], int]:
     task = asyncio.create_task(link.run())
     latencies, lost = [], 0
     try:
-        await link.send_rc(RcFrame(throttle_us=1200))
+        # Command at the control rate until iNav flies our frames (MSP re-engages after 0.7 s of frames).
         engaged = watch.arm(lambda f: f.throttle_us == 1200)
-        if await _wait(engaged, 3.0) is None:
+        deadline_s = time.monotonic() + 3.0
+        while not engaged.done() and time.monotonic() < deadline_s:
+            await link.send_rc(RcFrame(throttle_us=1200))
+            await asyncio.sleep(SAMPLE_PERIOD_S)
+        if not engaged.done():
             raise RuntimeError(f"{backend}: the twin never flew our frames")
         for i in range(samples):
             throttle_us = 1300 + i % 400  # a new value every sample, so each arrival is unambiguous

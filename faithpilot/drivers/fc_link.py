@@ -68,6 +68,12 @@ class FlightControllerLink(Protocol):
         """Telemetry arrived within the configured link timeout."""
 
 
+#: A frame is resent for at most this many RC periods without a fresh `send_rc` (100 ms at 50 Hz).
+STALE_COMMAND_PERIODS = 5
+#: The keep-alive resends when no frame went out for this many RC periods.
+KEEPALIVE_PERIODS = 1.5
+
+
 class SerialFcLinkBase:
     """What both backends share: the port, a read loop feeding a codec, RC resent at a fixed rate, reply freshness.
 
@@ -82,11 +88,21 @@ class SerialFcLinkBase:
         self._last_rx_us: int | None = None
         self._last_rc_sent_s = -1.0e9
         self.rc_frames_sent = 0
+        self._frame: RcFrame | None = None  # None: released
+        self._last_command_s = -1.0e9
+        self.stale_command_releases = 0
 
     @property
     def link_ok(self) -> bool:
         last = self._last_rx_us
         return last is not None and monotonic_us() - last < self.settings.link_timeout_ms * 1000
+
+    async def send_rc(self, frame: RcFrame) -> None:
+        if self._frame is None:
+            log.info("rc_override_engaged", link=self.name)
+        self._frame = frame
+        self._last_command_s = time.monotonic()
+        self._send_rc_now()
 
     def _mark_alive(self) -> int:
         self._last_rx_us = monotonic_us()
@@ -123,11 +139,21 @@ class SerialFcLinkBase:
         raise DeviceMissing(f"{self.name}: serial port {self.settings.port!r} closed")
 
     async def _rc_keepalive(self) -> None:
-        """Resend the current RC frame whenever none went out for one period, so iNav never sees a gap."""
+        """Resend the current RC frame whenever none went out for 1.5 periods, so iNav never sees a gap.
+
+        (1.5, not 1: a caller writing at the RC rate with a little jitter must not get a duplicate before each frame.)
+
+        The keep-alive covers jitter, not a stalled caller: once no `send_rc` came for STALE_COMMAND_PERIODS periods
+        the link releases by itself, so a hung control loop can never hold a roll command.
+        """
         period_s = 1.0 / self.settings.rc_rate_hz
         while True:
             now = time.monotonic()
-            due = self._last_rc_sent_s + period_s
+            if self._frame is not None and now - self._last_command_s > STALE_COMMAND_PERIODS * period_s:
+                log.warning("rc_command_stale_released", link=self.name, age_s=round(now - self._last_command_s, 3))
+                self.stale_command_releases += 1
+                await self.release()
+            due = self._last_rc_sent_s + KEEPALIVE_PERIODS * period_s
             if now >= due - 0.0005:
                 self._send_rc_now()
                 # Sent: one period from now. Nothing to send (released): look again in one period.

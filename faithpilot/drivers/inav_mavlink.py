@@ -53,7 +53,6 @@ class MavlinkLink(SerialFcLinkBase):
         # The pilot's frames keep all 16 CRSF channels when passed through.
         self._pilot_channels = channels.model_copy(update={"count": 16})
         self.codec = MavlinkCodec(settings.mavlink_system_id, settings.mavlink_component_id, name)
-        self._frame: RcFrame | None = None  # None: released, the pilot's channels pass through
         self._pilot: RcFrame | None = None
         self._pilot_t_us = 0
         self._heartbeat = None
@@ -66,12 +65,6 @@ class MavlinkLink(SerialFcLinkBase):
     # ----- FlightControllerLink -----------------------------------------------------------------------------------
     async def run(self) -> None:
         await self._serve(self._heartbeat_loop, self._request_loop)
-
-    async def send_rc(self, frame: RcFrame) -> None:
-        if self._frame is None:
-            log.info("mavlink_rc_engaged", link=self.name)
-        self._frame = frame
-        self._send_rc_now()
 
     async def release(self) -> None:
         if self._frame is not None:

@@ -45,7 +45,6 @@ class MspLink(SerialFcLinkBase):
         super().__init__(settings, name)
         self.channels = channels
         self._decoder = msp.MspDecoder(name)
-        self._frame: RcFrame | None = None  # None: released, send nothing
         self._awaiting: int | None = None
         self._answered = asyncio.Event()
         self.box_ids: tuple[int, ...] | None = None
@@ -61,12 +60,6 @@ class MspLink(SerialFcLinkBase):
     # ----- FlightControllerLink -----------------------------------------------------------------------------------
     async def run(self) -> None:
         await self._serve(self._poll_loop)
-
-    async def send_rc(self, frame: RcFrame) -> None:
-        if self._frame is None:
-            log.info("msp_override_engaged", link=self.name)
-        self._frame = frame
-        self._send_rc_now()
 
     async def release(self) -> None:
         if self._frame is not None:
@@ -94,7 +87,10 @@ class MspLink(SerialFcLinkBase):
         self._answered.clear()
         self._write(msp.request(cmd))
         try:
-            await asyncio.wait_for(self._answered.wait(), REPLY_TIMEOUT_S)
+            # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation that races a reply,
+            # and the poll loop then outlives its TaskGroup (a hung shutdown).
+            async with asyncio.timeout(REPLY_TIMEOUT_S):
+                await self._answered.wait()
             return True
         except TimeoutError:
             count_drop(self.name, "reply_timeout")
