@@ -37,17 +37,17 @@ def test_default_axis_map_flips_the_imu_y_axis():
 def test_rates_are_the_window_mean_in_the_optical_frame():
     t_us = [0, 1000, 2000, 3000, 9000]
     samples = imu(t_us, [1.0, 2.0, 3.0, 4.0, 100.0], [0.5, 0.5, 0.5, 0.5, 0.0], [0.0, 0.0, 0.0, 3.0, 0.0])
-    # Samples at 1000..3000 fall in [1000, 3000]: mean (3, 0.5, 1) in the IMU frame; optical y = -IMU y.
-    assert np.allclose(camera_rates_radps(samples, 1000, 3000, WHOLE_WINDOW), [3.0, -0.5, 1.0])
+    # Samples at 1000..3000 fall in [1000, 3000]: mean (3, 0.5, 1) in the IMU frame; optical x, y = -IMU x, y.
+    assert np.allclose(camera_rates_radps(samples, 1000, 3000, WHOLE_WINDOW), [-3.0, -0.5, 1.0])
     # gyro_window_us clips the window to its last 1500 us: samples 2000 and 3000.
     clipped = DerotationSettings(gyro_window_us=1500)
-    assert np.allclose(camera_rates_radps(samples, 0, 3000, clipped), [3.5, -0.5, 1.5])
+    assert np.allclose(camera_rates_radps(samples, 0, 3000, clipped), [-3.5, -0.5, 1.5])
 
 
 def test_no_sample_in_window_uses_a_recent_older_one_or_zeros():
     samples = imu([0, 10_000], [1.0, 2.0], [0.0, 0.0], [0.0, 0.0])
     fresh = camera_rates_radps(samples, 10_001 + STALE_GYRO_LIMIT_US - 1, 10_001 + STALE_GYRO_LIMIT_US, WHOLE_WINDOW)
-    assert np.allclose(fresh, [2.0, 0.0, 0.0])  # the newest older sample, not the first
+    assert np.allclose(fresh, [-2.0, 0.0, 0.0])  # the newest older sample, not the first
     stale = camera_rates_radps(samples, 10_001 + STALE_GYRO_LIMIT_US, 20_000 + STALE_GYRO_LIMIT_US, WHOLE_WINDOW)
     assert np.array_equal(stale, np.zeros(3))
     assert np.array_equal(camera_rates_radps(empty_imu(), 0, 1000, WHOLE_WINDOW), np.zeros(3))
@@ -56,7 +56,7 @@ def test_no_sample_in_window_uses_a_recent_older_one_or_zeros():
 
 def test_non_finite_samples_are_dropped():
     samples = imu([0, 100, 200], [1.0, np.nan, 3.0], [0.0, 0.0, np.inf], [0.0, 0.0, 0.0])
-    assert np.allclose(camera_rates_radps(samples, 0, 200, WHOLE_WINDOW), [1.0, 0.0, 0.0])
+    assert np.allclose(camera_rates_radps(samples, 0, 200, WHOLE_WINDOW), [-1.0, 0.0, 0.0])
 
 
 def test_bad_window_and_dtype_raise():
@@ -164,3 +164,12 @@ def test_camera_rates_never_raise(rows, t0, length):
     samples = imu(*zip(*rows)) if rows else empty_imu()
     omega = camera_rates_radps(samples, t0, t0 + length, DerotationSettings())
     assert omega.shape == (3,) and np.isfinite(omega).all()
+
+
+def test_a_mirror_image_axis_map_is_refused():
+    from faithpilot.config import ConfigError, parse_config
+
+    with pytest.raises(ConfigError, match="mirror image"):
+        parse_config({"pipeline": {"derotation": {"camera_from_imu": ["+x", "-y", "+z"]}}})
+    DerotationSettings(camera_from_imu=("-x", "-y", "+z"))  # a 180° turn about the lens: fine
+    DerotationSettings(camera_from_imu=("-z", "+x", "-y"))

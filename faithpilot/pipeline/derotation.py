@@ -30,7 +30,7 @@ _GYRO_FIELDS = ("gx_radps", "gy_radps", "gz_radps")
 
 def camera_from_imu(axes: tuple[str, str, str] | list[str]) -> np.ndarray:
     """The signed permutation M (3x3) with omega_cam = M @ omega_imu; axes[i] names the IMU axis (with its sign)
-    along optical axis i, e.g. ("+x", "-y", "+z") for libcaer's y-up IMU frame."""
+    along optical axis i, e.g. ("-x", "-y", "+z") for the DVS240's x-left, y-up IMU frame."""
     matrix = np.zeros((3, 3))
     for row, axis in enumerate(axes):
         if len(axis) != 2 or axis[0] not in "+-" or axis[1] not in _AXES:

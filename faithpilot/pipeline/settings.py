@@ -49,11 +49,21 @@ class FlowSettings(Section):
         return self
 
 
+def _mapping_determinant(axes: tuple[str, str, str]) -> int:
+    """+1 for a rotation, -1 for a mirror: the sign of the permutation times the product of the signs."""
+    order = ["xyz".index(a[1]) for a in axes]
+    inversions = sum(order[i] > order[j] for i in range(3) for j in range(i + 1, 3))
+    signs = 1
+    for a in axes:
+        signs *= -1 if a[0] == "-" else 1
+    return signs * (-1) ** inversions
+
+
 class DerotationSettings(Section):
     enabled: bool = True
     #: Camera optical axes (x right, y down, z forward) as signed IMU axes: "+x", "-z", ...
-    #: The ODA recordings (rpg driver) need ["+x", "-y", "+z"] with libcaer's y-up IMU frame.
-    camera_from_imu: tuple[str, str, str] = ("+x", "-y", "+z")
+    #: Default: the DVS240's IMU as measured on the ODA recording (x left, y up, z along the lens).
+    camera_from_imu: tuple[str, str, str] = ("-x", "-y", "+z")
     #: Gyro rates are averaged over this window ending at the batch's last event, µs (the requested window is
     #: clipped to it); 0 averages over the whole requested window.
     gyro_window_us: int = Field(10_000, ge=0, le=1_000_000)
@@ -63,7 +73,12 @@ class DerotationSettings(Section):
         axes = [a[1:] for a in self.camera_from_imu]
         if sorted(axes) != ["x", "y", "z"] or any(a[0] not in "+-" for a in self.camera_from_imu):
             raise ValueError(
-                f"camera_from_imu = {list(self.camera_from_imu)}: must name each of x, y, z once with a sign, e.g. ['+x', '-y', '+z']"
+                f"camera_from_imu = {list(self.camera_from_imu)}: must name each of x, y, z once with a sign, e.g. ['-x', '-y', '+z']"
+            )
+        if _mapping_determinant(self.camera_from_imu) < 0:
+            raise ValueError(
+                f"camera_from_imu = {list(self.camera_from_imu)} is a mirror image, which no gyro can be: "
+                "flip one more or one fewer sign"
             )
         return self
 

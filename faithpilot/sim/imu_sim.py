@@ -1,8 +1,9 @@
 """The DVS240's IMU: gyro and accelerometer samples consistent with a motion, in the libcaer IMU frame.
 
 Gyro = body rates; accelerometer = specific force Rᵀ(a − g) (so a vehicle at rest reads +9.81 m/s² upward);
-both rotated into the camera IMU frame (libcaer: x right, y up, z along the lens), which is the optical frame with
-y flipped: imu_from_body = diag(1, −1, 1) · camera_from_body. Each axis gets white Gaussian noise per sample and a
+both rotated into the camera IMU frame (x left, y up, z along the lens, as measured on the ODA recording: see
+docs/architecture.md), which is the optical frame turned 180° about the lens axis:
+imu_from_body = diag(−1, −1, 1) · camera_from_body. Each axis gets white Gaussian noise per sample and a
 constant bias drawn once per run (std settings.*_bias_*). Output faithpilot.types.IMU_DTYPE.
 """
 
@@ -14,7 +15,7 @@ from faithpilot.sim.settings import ImuSimSettings
 from faithpilot.sim.trajectory import CAMERA_FROM_BODY, GRAVITY_MPS2, BodyStates
 from faithpilot.types import IMU_DTYPE
 
-IMU_FROM_CAMERA = np.diag([1.0, -1.0, 1.0])
+IMU_FROM_CAMERA = np.diag([-1.0, -1.0, 1.0])
 
 
 def imu_from_body(camera_from_body: np.ndarray | None = None) -> np.ndarray:
