@@ -53,3 +53,32 @@ def test_undistortion_table_matches_shipped_calibration(shared_data):
     # And projecting the undistorted positions back lands on the raw pixels.
     px, py = camera.project(xn, yn)
     assert np.abs(px - xs).max() < 1e-6 and np.abs(py - ys).max() < 1e-6
+
+
+def _field_paths(model_cls, prefix=()):
+    from pydantic import BaseModel
+
+    for name, field in model_cls.model_fields.items():
+        annotation = field.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            yield from _field_paths(annotation, prefix + (name,))
+        else:
+            yield prefix + (name,)
+
+
+def test_every_tunable_is_in_the_shipped_config():
+    import tomllib
+
+    data = tomllib.loads((REPO / "config.toml").read_text())
+    missing = []
+    for path in _field_paths(FaithpilotConfig):
+        node = data
+        for part in path:
+            if not isinstance(node, dict) or part not in node:
+                # a None default cannot be written in TOML: it must appear as a commented line instead
+                missing.append(".".join(path))
+                break
+            node = node[part]
+    commented = (REPO / "config.toml").read_text()
+    missing = [m for m in missing if f"# {m.rsplit('.', 1)[-1]} =" not in commented]
+    assert not missing, f"config.toml lacks: {missing}"
