@@ -18,7 +18,6 @@ import importlib
 import os
 import signal
 import statistics
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
@@ -26,6 +25,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 import structlog
 
+from faithpilot import clock as process_clock
 from faithpilot.config import ConfigError, FaithpilotConfig, load_config
 from faithpilot.control.batching import Batch, EventBatcher
 from faithpilot.control.core import FlightCore
@@ -111,13 +111,13 @@ def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
 
 # ----- clock and pipeline -------------------------------------------------------------------------------------------
 class MonotonicClock:
-    """Host monotonic µs, the time base the drivers stamp their data with."""
+    """Host monotonic µs (faithpilot.clock), the time base the drivers stamp their data with."""
 
     def now_us(self) -> int:
-        return time.monotonic_ns() // 1000
+        return process_clock.monotonic_us()
 
     async def sleep_until_us(self, t_us: int) -> None:
-        await asyncio.sleep(max(0.0, (t_us - self.now_us()) * 1e-6))
+        await process_clock.sleep(max(0.0, (t_us - self.now_us()) * 1e-6))
 
 
 def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray], Any]:
@@ -305,7 +305,7 @@ class FlightProcess:
     async def _status_task(self) -> None:
         period_s = self.config.logging.status_period_s
         while True:
-            await asyncio.sleep(period_s)
+            await process_clock.sleep(period_s)
             s = self.stats
             rates = {f"{k}_per_s": round(v / period_s, 1) for k, v in sorted(s.counts.items())}
             log.info(
@@ -416,7 +416,7 @@ async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: fl
         return EXIT_DEVICE_MISSING
     stop = asyncio.Event()
     if duration_s is not None:
-        asyncio.get_running_loop().call_later(duration_s, stop.set)
+        process_clock.call_later(asyncio.get_running_loop(), duration_s, stop.set)
     code = await FlightProcess(config, devices, dry_run=dry_run).run(stop)
     if code == EXIT_DEVICE_MISSING:
         print("faithpilot run: a device is missing (see the device_missing log line)", flush=True)

@@ -12,10 +12,10 @@ from typing import Callable
 
 import structlog
 
+from faithpilot.clock import monotonic_us, sleep
 from faithpilot.drivers.channels import RcFrame, from_wire
 from faithpilot.drivers.crsf_codec import CrsfDecoder, LinkStatistics, RcChannels
 from faithpilot.drivers.errors import DeviceMissing
-from faithpilot.drivers.fc_link import monotonic_us
 from faithpilot.drivers.serial_transport import SerialTransport
 from faithpilot.drivers.settings import ChannelSettings, CrsfSettings
 
@@ -85,5 +85,5 @@ class CrsfReceiver:
     async def _watch(self) -> None:
         """Log the loss while the port is silent (no bytes, so nothing else would notice)."""
         while True:
-            await asyncio.sleep(self.settings.lost_after_ms / 4000)
+            await sleep(self.settings.lost_after_ms / 4000)
             self.check_lost(monotonic_us())

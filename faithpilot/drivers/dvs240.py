@@ -12,7 +12,6 @@ import array
 import asyncio
 import errno
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable
@@ -22,6 +21,7 @@ import structlog
 import usb.core
 import usb.util
 
+from faithpilot import clock
 from faithpilot.drivers import dvs240_codec as codec
 from faithpilot.drivers.dvs240_codec import DeviceInfo, Dvs240Decoder
 from faithpilot.drivers.errors import DeviceMissing
@@ -157,7 +157,7 @@ class _Camera:
                 return
             for module, param in codec.RUN_FLAGS:
                 _write(self.dev, module, param, 0)
-            time.sleep(pause_clear_s)
+            clock.sleep_blocking(pause_clear_s)
             self.dev.clear_halt(codec.DATA_ENDPOINT)
             self._reader = threading.Thread(target=self._read_loop, args=(on_batch, on_lost),
                                             name="dvs240-reader", daemon=True)
@@ -165,10 +165,10 @@ class _Camera:
             self._started = True
             for module, param in codec.START_POWER:
                 _write(self.dev, module, param, 1)
-            time.sleep(pause_power_s)  # biases settle
+            clock.sleep_blocking(pause_power_s)  # biases settle
             for module, param in codec.START_STREAM:
                 _write(self.dev, module, param, 1)
-            time.sleep(pause_stream_s)
+            clock.sleep_blocking(pause_stream_s)
             for module, param in codec.START_SENSORS:
                 _write(self.dev, module, param, 1)
 
@@ -204,7 +204,7 @@ class _Camera:
                     log.info("dvs240_stop_skipped", reason=_describe_usb_error(exc))
             self._stop.set()
             if self._reader is not None:
-                self._reader.join(timeout=self.settings.read_timeout_ms / 1000.0 + 2.0)
+                self._reader.join(timeout=clock.real_s(self.settings.read_timeout_ms / 1000.0) + 2.0)
             try:
                 usb.util.release_interface(self.dev, codec.INTERFACE)
             except usb.core.USBError:
@@ -286,7 +286,7 @@ class Dvs240Source:
                 if str(exc) != self.last_error:  # log a changed reason once, not every retry
                     log.warning("dvs240_unavailable", reason=str(exc), retry_s=self.settings.reconnect_interval_s)
                     self.last_error = str(exc)
-                await asyncio.sleep(self.settings.reconnect_interval_s)
+                await clock.sleep(self.settings.reconnect_interval_s)
                 continue
             self._camera = camera
             lost: asyncio.Future[str] = loop.create_future()
@@ -321,4 +321,4 @@ class Dvs240Source:
                 await asyncio.shield(asyncio.to_thread(camera.close))
                 self._bytes_closed += camera.bytes_read
                 self._camera = None
-            await asyncio.sleep(self.settings.reconnect_interval_s)
+            await clock.sleep(self.settings.reconnect_interval_s)

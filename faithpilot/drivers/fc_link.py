@@ -4,12 +4,12 @@ they share (port, read loop, RC keep-alive, link freshness)."""
 from __future__ import annotations
 
 import asyncio
-import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import structlog
 
+from faithpilot import clock
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.serial_transport import SerialTransport
@@ -18,13 +18,9 @@ from faithpilot.drivers.settings import FlightControllerSettings
 log = structlog.get_logger()
 
 
-def monotonic_us() -> int:
-    return time.monotonic_ns() // 1000
-
-
 @dataclass(frozen=True)
 class Telemetry:
-    """What iNav last told us. `t_us` is the host's monotonic receive time (time.monotonic_ns() // 1000).
+    """What iNav last told us. `t_us` is the host's monotonic receive time (faithpilot.clock.monotonic_us()).
 
     Angles follow MAVLink's ATTITUDE convention whatever the backend: roll positive right wing down, pitch positive
     nose up, yaw positive clockwise seen from above (MSP's pitch sign is flipped to match). Rates are iNav's
@@ -95,17 +91,17 @@ class SerialFcLinkBase:
     @property
     def link_ok(self) -> bool:
         last = self._last_rx_us
-        return last is not None and monotonic_us() - last < self.settings.link_timeout_ms * 1000
+        return last is not None and clock.monotonic_us() - last < self.settings.link_timeout_ms * 1000
 
     async def send_rc(self, frame: RcFrame) -> None:
         if self._frame is None:
             log.info("rc_override_engaged", link=self.name)
         self._frame = frame
-        self._last_command_s = time.monotonic()
+        self._last_command_s = clock.monotonic_s()
         self._send_rc_now()
 
     def _mark_alive(self) -> int:
-        self._last_rx_us = monotonic_us()
+        self._last_rx_us = clock.monotonic_us()
         return self._last_rx_us
 
     def _write(self, data: bytes) -> bool:
@@ -115,7 +111,7 @@ class SerialFcLinkBase:
     def _send_rc_now(self) -> None:
         data = self._rc_bytes()
         if data is not None and self._write(data):
-            self._last_rc_sent_s = time.monotonic()
+            self._last_rc_sent_s = clock.monotonic_s()
             self.rc_frames_sent += 1
 
     async def _serve(self, *loops: Callable[[], object]) -> None:
@@ -148,7 +144,7 @@ class SerialFcLinkBase:
         """
         period_s = 1.0 / self.settings.rc_rate_hz
         while True:
-            now = time.monotonic()
+            now = clock.monotonic_s()
             if self._frame is not None and now - self._last_command_s > STALE_COMMAND_PERIODS * period_s:
                 log.warning("rc_command_stale_released", link=self.name, age_s=round(now - self._last_command_s, 3))
                 self.stale_command_releases += 1
@@ -158,7 +154,7 @@ class SerialFcLinkBase:
                 self._send_rc_now()
                 # Sent: one period from now. Nothing to send (released): look again in one period.
                 due = max(self._last_rc_sent_s, now) + period_s
-            await asyncio.sleep(max(0.0005, due - time.monotonic()))
+            await clock.sleep(max(0.0005, due - clock.monotonic_s()))
 
     def _on_bytes(self, data: bytes) -> None:
         raise NotImplementedError

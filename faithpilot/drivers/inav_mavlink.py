@@ -9,14 +9,14 @@ failsafe takes over, as it would with the receiver wired to iNav.
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import structlog
 from pymavlink.dialects.v20 import common as mavlink
 
+from faithpilot.clock import monotonic_us, sleep
 from faithpilot.drivers.channels import RcFrame, from_internal, to_wire
-from faithpilot.drivers.fc_link import SerialFcLinkBase, Telemetry, monotonic_us
+from faithpilot.drivers.fc_link import SerialFcLinkBase, Telemetry
 from faithpilot.drivers.mavlink_codec import (
     MAV_MODE_FLAG_SAFETY_ARMED, STREAMS, MavlinkCodec, rc_channels_values, rc_override_fields,
 )
@@ -119,13 +119,13 @@ class MavlinkLink(SerialFcLinkBase):
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
         while True:
             self._write(self.codec.encode(message))
-            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+            await sleep(HEARTBEAT_PERIOD_S)
 
     async def _request_loop(self) -> None:
         while True:
             if self._attitude is None or not self.link_ok:
                 self._write(self.stream_requests())
-            await asyncio.sleep(REQUEST_RETRY_S)
+            await sleep(REQUEST_RETRY_S)
 
     # ----- receiving ----------------------------------------------------------------------------------------------
     def _on_bytes(self, data: bytes) -> None:

@@ -15,6 +15,7 @@ import math
 
 import structlog
 
+from faithpilot import clock
 from faithpilot.drivers import msp_codec as msp
 from faithpilot.drivers.channels import RcFrame, from_internal, to_wire
 from faithpilot.drivers.errors import RemoteProtocolError
@@ -89,7 +90,7 @@ class MspLink(SerialFcLinkBase):
         try:
             # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation that races a reply,
             # and the poll loop then outlives its TaskGroup (a hung shutdown).
-            async with asyncio.timeout(REPLY_TIMEOUT_S):
+            async with clock.timeout(REPLY_TIMEOUT_S):
                 await self._answered.wait()
             return True
         except TimeoutError:
@@ -101,14 +102,13 @@ class MspLink(SerialFcLinkBase):
     async def _poll_loop(self) -> None:
         while self.box_ids is None:
             if not await self._command(msp.MSP_BOXIDS):
-                await asyncio.sleep(0.2)
+                await clock.sleep(0.2)
         period_s = 1.0 / self.settings.telemetry_rate_hz
-        loop = asyncio.get_running_loop()
         while True:
-            start = loop.time()
+            start = clock.monotonic_s()
             for cmd in POLLED:
                 await self._command(cmd)
-            await asyncio.sleep(max(0.0, start + period_s - loop.time()))
+            await clock.sleep(max(0.0, start + period_s - clock.monotonic_s()))
 
     # ----- receiving ----------------------------------------------------------------------------------------------
     def _on_bytes(self, data: bytes) -> None:

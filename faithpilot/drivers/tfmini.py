@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
-import time
 from typing import Callable
 
 import structlog
 
+from faithpilot.clock import monotonic_us, sleep
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.serial_transport import SerialTransport
 from faithpilot.drivers.settings import TfminiSettings
@@ -19,10 +18,6 @@ SOURCE = "tfmini"
 
 #: on_range(distance_m or None, receive time in monotonic µs). None: the sensor answered but has no usable reading.
 OnRange = Callable[[float | None, int], None]
-
-
-def monotonic_us() -> int:
-    return time.monotonic_ns() // 1000
 
 
 class TfminiSource:
@@ -42,7 +37,7 @@ class TfminiSource:
                 if str(exc) != self.last_error:
                     log.warning("tfmini_unavailable", reason=str(exc), retry_s=self.settings.reconnect_interval_s)
                     self.last_error = str(exc)
-                await asyncio.sleep(self.settings.reconnect_interval_s)
+                await sleep(self.settings.reconnect_interval_s)
                 continue
             try:
                 self.connected = True
@@ -56,7 +51,7 @@ class TfminiSource:
             finally:
                 self.connected = False
                 transport.close()
-            await asyncio.sleep(self.settings.reconnect_interval_s)
+            await sleep(self.settings.reconnect_interval_s)
 
     async def _pump(self, transport: SerialTransport, on_range: OnRange) -> None:
         offset_m = self.settings.mount_offset_m

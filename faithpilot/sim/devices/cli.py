@@ -13,6 +13,7 @@ import importlib
 
 import structlog
 
+from faithpilot import clock
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.logs import configure_logging
 from faithpilot.sim.devices.crsf_twin import CrsfTwin
@@ -86,11 +87,10 @@ async def serve(args: argparse.Namespace) -> None:
     print(f"TFMini        : {tfmini_path or '(not available)'}")
     snippet = config_snippet(args.fc_backend, inav.path, crsf.path if crsf else None, tfmini_path)
     print("\n# config snippet\n" + snippet, flush=True)
-    loop = asyncio.get_running_loop()
-    end = None if args.duration_s is None else loop.time() + args.duration_s
+    end = None if args.duration_s is None else clock.monotonic_s() + args.duration_s
     try:
-        while end is None or loop.time() < end:
-            await asyncio.sleep(STATUS_PERIOD_S if end is None else min(STATUS_PERIOD_S, max(0.0, end - loop.time())))
+        while end is None or clock.monotonic_s() < end:
+            await clock.sleep(STATUS_PERIOD_S if end is None else min(STATUS_PERIOD_S, max(0.0, end - clock.monotonic_s())))
             log.info("devices_status", commands=len(inav.commands), failsafe=inav.failsafe, armed=inav.armed,
                      override_active=inav.override_active, throttle_us=inav.flying.throttle_us)
     finally:

@@ -6,9 +6,7 @@ fall silent, which is how CRSF signals failsafe. `inject(bytes)` puts arbitrary 
 
 from __future__ import annotations
 
-import asyncio
-import time
-
+from faithpilot import clock
 from faithpilot.drivers import crsf_codec as crsf
 from faithpilot.drivers.channels import RcFrame, to_wire
 from faithpilot.drivers.settings import ChannelSettings
@@ -27,7 +25,7 @@ class CrsfTwin(PtyDevice):
         self.frame = RcFrame(aux_us=(1000,) * (crsf.N_CHANNELS - 4))
         self.link_quality_pct = 100
         self.rc_frames_sent = 0
-        #: monotonic time of the last RC frame written, and the frame (latency measurements).
+        #: clock time (faithpilot.clock.monotonic_s) of the last RC frame written, and the frame (latency measurements).
         self.last_sent: tuple[float, RcFrame] | None = None
 
     def set_frame(self, frame: RcFrame) -> None:
@@ -58,7 +56,7 @@ class CrsfTwin(PtyDevice):
         ticks = [crsf.us_to_ticks(v) for v in to_wire(self.frame, self.channels)]
         if self.write(crsf.encode_rc_channels(ticks)):
             self.rc_frames_sent += 1
-            self.last_sent = (time.monotonic(), self.frame)
+            self.last_sent = (clock.monotonic_s(), self.frame)
 
     def _statistics(self) -> crsf.LinkStatistics:
         lq = self.link_quality_pct
@@ -66,16 +64,16 @@ class CrsfTwin(PtyDevice):
 
     async def _rc_loop(self) -> None:
         period_s = 1.0 / self.rate_hz
-        next_s = time.monotonic()
+        next_s = clock.monotonic_s()
         while True:
             self.send_now()
-            next_s = max(next_s + period_s, time.monotonic())
-            await asyncio.sleep(next_s - time.monotonic())
+            next_s = max(next_s + period_s, clock.monotonic_s())
+            await clock.sleep(next_s - clock.monotonic_s())
 
     async def _stats_loop(self) -> None:
         while True:
             self.write(crsf.encode_link_statistics(self._statistics()))
-            await asyncio.sleep(LINK_STATISTICS_PERIOD_S)
+            await clock.sleep(LINK_STATISTICS_PERIOD_S)
 
     def _loops(self) -> list:
         return [self._rc_loop(), self._stats_loop()]

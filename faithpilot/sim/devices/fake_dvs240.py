@@ -1,7 +1,7 @@
 """A DVS240 on a fake pyusb backend: real pyusb (`usb.core.find(..., backend=fake)`) talks to it as to the camera.
 
 It answers the descriptors and string descriptors, keeps the FPGA registers (SYSINFO and the other read-only ones
-preset like a DAVIS240C with logic 18), records every control transfer with its monotonic time, and streams FX3
+preset like a DAVIS240C with logic 18), records every control transfer with its time (faithpilot.clock), and streams FX3
 words through `bulk_read` while MUX RUN and USB RUN are set. Words pushed before the first start after power-on
 are kept (a stream encoded from t = 0 reaches a fresh decoder whole); a later restart by the host drops what is
 buffered and restarts the encoder, because the host's new decoder starts from zero. Data comes from `push(events, imu)` (thread-safe, for
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import errno
 import threading
-import time
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -22,6 +21,7 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from faithpilot import clock
 from faithpilot.drivers import dvs240_codec as codec
 from faithpilot.sim.devices.fx3_encoder import Fx3Encoder
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
@@ -36,7 +36,7 @@ _REQUEST_CONFIG_MULTIPLE = 0xC2
 
 @dataclass(frozen=True)
 class ControlTransfer:
-    t_s: float  # time.monotonic() when the device saw it
+    t_s: float  # faithpilot.clock.monotonic_s() when the device saw it
     request_type: int
     request: int
     value: int
@@ -173,7 +173,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
             raise _no_device()
 
     def _log(self, name: str, arg: int) -> None:
-        self.operations.append((time.monotonic(), name, arg))
+        self.operations.append((clock.monotonic_s(), name, arg))
 
     def _write_register(self, module: int, param: int, value: int) -> None:
         key = (module, param)
@@ -279,7 +279,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
     def ctrl_transfer(self, dev_handle, bmRequestType, bRequest, wValue, wIndex, data, timeout):  # noqa: N803
         with self._cond:
             self._check(dev_handle)
-            now = time.monotonic()
+            now = clock.monotonic_s()
             if bmRequestType & 0x80:  # IN: fill the caller's buffer
                 if bmRequestType == 0x80 and bRequest == _GET_DESCRIPTOR and wValue >> 8 == _STRING_DESCRIPTOR:
                     answer = self._string(wValue & 0xFF)
@@ -304,7 +304,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
             return len(payload)
 
     def bulk_read(self, dev_handle, ep, intf, buff, timeout):
-        deadline = None if timeout == 0 else time.monotonic() + timeout / 1000.0
+        deadline = None if timeout == 0 else clock.monotonic_s() + timeout / 1000.0
         with self._cond:
             self._check(dev_handle)
             if ep != codec.DATA_ENDPOINT:
@@ -319,11 +319,11 @@ class FakeDvs240Backend(usb.backend.IBackend):
                         self._append(self._playback.due(self.encoder))
                     if self._buffer:
                         break
-                remaining = None if deadline is None else deadline - time.monotonic()
+                remaining = None if deadline is None else deadline - clock.monotonic_s()
                 if remaining is not None and remaining <= 0:
                     raise usb.core.USBTimeoutError("Operation timed out", _LIBUSB_ERROR_TIMEOUT, errno.ETIMEDOUT)
                 # playback needs polling to release data as its clock advances
-                self._cond.wait(0.001 if self._playback is not None else remaining)
+                self._cond.wait(clock.real_s(0.001 if self._playback is not None else remaining))
             n = min(len(buff), len(self._buffer), self.max_transfer_bytes or len(self._buffer))
             memoryview(buff).cast("B")[:n] = self._buffer[:n]
             del self._buffer[:n]
@@ -344,13 +344,13 @@ class _Playback:
         self.restart()
 
     def restart(self) -> None:
-        self.started_s = time.monotonic()
+        self.started_s = clock.monotonic_s()
         self.i_ev = 0
         self.i_imu = 0
 
     def due(self, encoder: Fx3Encoder) -> bytes:
         if self.realtime:
-            now_us = self.t0_us + int((time.monotonic() - self.started_s) * 1e6)
+            now_us = self.t0_us + int((clock.monotonic_s() - self.started_s) * 1e6)
             j_ev = int(np.searchsorted(self.events["t_us"], now_us, side="right"))
             j_imu = int(np.searchsorted(self.imu["t_us"], now_us, side="right"))
         else:

@@ -10,7 +10,7 @@ What it models (hardware_protocols.md D1-D4):
   failsafe_recovery_delay×100 ms of frames. Telemetry streams at the rates requested by REQUEST_DATA_STREAM or
   SET_MESSAGE_INTERVAL; HEARTBEAT at 1 Hz with SAFETY_ARMED and CRITICAL in failsafe.
 * Every RX cycle (each accepted RC frame, and `rx_rate_hz` ticks between) calls `on_rc(frame, t_s)` with the
-  channels iNav would fly; every command received is recorded with its monotonic time in `commands`.
+  channels iNav would fly; every command received is recorded with its time (faithpilot.clock) in `commands`.
 Simplifications: a flight channel outside 885..2115 is held and its frame does not refresh the link timer (iNav
 tolerates 300 ms of invalid pulses first); MSP commands are answered at once (iNav serves one per 10 ms task pass).
 """
@@ -21,7 +21,6 @@ import asyncio
 import math
 import os
 import pty
-import time
 import tty
 from collections import deque
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ from typing import Callable, Literal
 import structlog
 from pymavlink.dialects.v20 import common as mavlink
 
+from faithpilot import clock as process_clock
 from faithpilot.drivers import msp_codec as msp
 from faithpilot.drivers.channels import RcFrame, from_internal, from_wire, to_internal
 from faithpilot.drivers.errors import LocalProtocolError, RemoteProtocolError
@@ -200,7 +200,7 @@ class InavTwin(PtyDevice):
         rc_channel_count: int = 16,
         system_id: int = 1,
         on_rc: Callable[[RcFrame, float], None] | None = None,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Callable[[], float] = process_clock.monotonic_s,
         name: str = "inav_twin",
     ):
         """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` themselves."""
@@ -330,7 +330,7 @@ class InavTwin(PtyDevice):
         period_s = 1.0 / self.rx_rate_hz
         while True:
             self.rx_cycle(self.t_s())
-            await asyncio.sleep(period_s)
+            await process_clock.sleep(period_s)
 
     def _loops(self) -> list:
         return [self._rx_loop()] + ([self._stream_loop()] if self.protocol == "mavlink" else [])
@@ -466,7 +466,7 @@ class InavTwin(PtyDevice):
         """HEARTBEAT at 1 Hz and each stream at its requested rate (100 Hz scheduler)."""
         next_due: dict[str, float] = {}
         while True:
-            now = time.monotonic()
+            now = process_clock.monotonic_s()
             rates = {"HEARTBEAT": 1.0, **self.stream_rates_hz}
             for name, rate_hz in rates.items():
                 if rate_hz <= 0:
@@ -475,4 +475,4 @@ class InavTwin(PtyDevice):
                 if now >= due:
                     self.write(self._codec.encode(self._mavlink_message(name)))
                     next_due[name] = max(due + 1.0 / rate_hz, now)
-            await asyncio.sleep(0.01)
+            await process_clock.sleep(0.01)

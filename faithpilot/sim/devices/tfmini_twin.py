@@ -14,12 +14,12 @@ import os
 import pty
 import random
 import threading
-import time
 import tty
 from typing import Callable
 
 import structlog
 
+from faithpilot import clock
 from faithpilot.drivers.tfmini_codec import COMMAND_HEADER, HEADER, checksum
 
 log = structlog.get_logger()
@@ -136,7 +136,7 @@ class TfminiTwin:
             self.dropped_writes += 1
 
     def _run(self) -> None:
-        next_s = time.monotonic()
+        next_s = clock.monotonic_s()
         while not self._stop.is_set():
             self._read_host()
             if not self._silent:
@@ -144,13 +144,13 @@ class TfminiTwin:
                 if torn:
                     cut = len(data) - 4
                     self._write(data[:cut])
-                    time.sleep(0.002)
+                    clock.sleep_blocking(0.002)
                     self._write(data[cut:])
                 else:
                     self._write(data)
                 self.frames_sent += 1
             next_s += 1.0 / self.rate_hz
-            self._stop.wait(max(0.0, next_s - time.monotonic()))
+            clock.wait(self._stop, next_s - clock.monotonic_s())
 
     def _read_host(self) -> None:
         try:
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     print(twin.start(), flush=True)
     try:
         while True:
-            time.sleep(1.0)
+            clock.sleep_blocking(1.0)
     except KeyboardInterrupt:
         twin.stop()
     return 0
