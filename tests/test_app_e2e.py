@@ -50,13 +50,10 @@ def edge_stream(end_us: int):
 
 @pytest.fixture(scope="module")
 def warm_pipeline():
-    """Load (or compile) the numba kernels before the timed flight, as the service does on its first start."""
-    from faithpilot.app import make_pipeline
+    """Load (or compile) every numba kernel before the timed flight, as the flight process does before READY."""
+    from faithpilot.pipeline.warmup import warm_up
 
-    events, imu = two_segment_approach(100_000, 200_000)
-    pipeline = make_pipeline(CONFIG)
-    for k in range(5):
-        pipeline(events[(events["t_us"] >= k * 20_000) & (events["t_us"] < (k + 1) * 20_000)], imu)
+    warm_up(CONFIG)
 
 
 def roll_spans(rig):
