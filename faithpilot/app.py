@@ -128,6 +128,15 @@ def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray]
     return lambda events, imu: run_batch(events, imu, state, config)
 
 
+def recorded_process(config: FaithpilotConfig, devices: Devices, recorder, **kwargs) -> "FlightProcess":
+    """A FlightProcess whose core calls and pipeline batches go into `recorder` (faithpilot.recording.Recorder),
+    so `faithpilot replay` can re-run the flight. The pipeline is built here, on the caller's thread."""
+    from faithpilot.recording import RecordingCore, recording_pipeline
+
+    pipeline = recording_pipeline(devices.pipeline or make_pipeline(config), recorder)
+    return FlightProcess(config, devices, core=RecordingCore(FlightCore(config), recorder), pipeline=pipeline, **kwargs)
+
+
 # ----- statistics ---------------------------------------------------------------------------------------------------
 @dataclass
 class LatencySample:
@@ -391,6 +400,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--config", default=None, help="config file (default: the built-in defaults)")
     parser.add_argument("--dry-run", action="store_true", help="run everything but send no RC overrides")
     parser.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (bench, tests)")
+    parser.add_argument("--record", metavar="FILE", default=None,
+                        help="write a replayable recording (.npz) of every input and decision at exit "
+                        "(check it with `faithpilot replay FILE`)")
     parser.add_argument(
         "--devices",
         default=None,
@@ -407,20 +419,40 @@ def load_factory(spec: str) -> Callable[[FaithpilotConfig], Devices]:
     return getattr(importlib.import_module(module_name), function)
 
 
-async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: float | None) -> int:
+async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: float | None,
+                record: str | None = None) -> int:
     try:
         devices = factory(config)
     except DeviceMissing as exc:
         log.error("device_missing", error=str(exc))
         print(f"faithpilot run: {exc}", flush=True)
         return EXIT_DEVICE_MISSING
+    recorder = None
+    if record is None:
+        process = FlightProcess(config, devices, dry_run=dry_run)
+    else:
+        from faithpilot.recording import Recorder
+
+        recorder = Recorder("app", config.model_dump(mode="json"))
+        process = recorded_process(config, devices, recorder, dry_run=dry_run)
     stop = asyncio.Event()
-    if duration_s is not None:
+    if duration_s is not None:  # from now: building a recorded process loads the pipeline first
         process_clock.call_later(asyncio.get_running_loop(), duration_s, stop.set)
-    code = await FlightProcess(config, devices, dry_run=dry_run).run(stop)
+    try:
+        code = await process.run(stop)
+    finally:  # whatever the exit (Ctrl-C included): the recording of a failed flight is the one worth keeping
+        if recorder is not None:
+            _save_recording(recorder, record, process)
     if code == EXIT_DEVICE_MISSING:
         print("faithpilot run: a device is missing (see the device_missing log line)", flush=True)
     return code
+
+
+def _save_recording(recorder, path: str, process: FlightProcess) -> None:
+    from faithpilot.recording import transition_dicts
+
+    saved = recorder.save(path, transition_dicts(process.core.history))
+    log.info("recording_saved", path=str(saved), batches=len(recorder.batches), ticks=len(recorder.rc_out))
 
 
 def run(args) -> int:
@@ -432,7 +464,7 @@ def run(args) -> int:
     configure_logging(config.logging.format, config.logging.level)
     factory = load_factory(args.devices) if args.devices else build_devices
     try:
-        return asyncio.run(_main(config, factory, args.dry_run, args.duration_s))
+        return asyncio.run(_main(config, factory, args.dry_run, args.duration_s, args.record))
     except KeyboardInterrupt:
         log.info("interrupted")
         return EXIT_INTERRUPTED
