@@ -12,8 +12,13 @@ scenario and config give the same flight, faster than real time.
 
 Usage: `faithpilot sim [--offset M] [--seed S] [--record FILE]` for one flight (summary, timeline, out/sim/flight.png),
 `faithpilot sim --trials N [--jobs J] [--seed S] [--low-texture]` for a campaign (faithpilot.sim.campaign).
-Only the virtual-time driver exists; running the real flight process (faithpilot.app) against the device twins in
-real time is not implemented yet.
+
+`faithpilot sim --realtime [--speed K]` flies the real flight process instead (faithpilot.app.FlightProcess, same
+config, same code path as `faithpilot run`) against the device twins (bench.latency.TwinRig: the DVS240 on the fake
+pyusb backend, the iNav twin and the TFMini twin on pseudo-terminals, the CRSF twin with MAVLink). The renderer is
+slower than real time, so the world runs in slow motion: faithpilot.clock runs at K clock seconds per real second
+for every part of the process (drivers, twins, timeouts, the control rate), and the world (`RealtimeWorld`) renders
+the vehicle's path into the fake camera at camera_read_ms of clock time. The vehicle flies what the iNav twin flies.
 
 A flight ends past the pole, on contact (the prop disc touches the pole), or after max_duration_s, with a verdict:
 "collided", "avoided" (an avoidance started and nothing was hit), or "no decision".
@@ -21,9 +26,11 @@ A flight ends past the pole, on contact (the prop disc touches the pole), or aft
 
 from __future__ import annotations
 
+import asyncio
 import heapq
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,11 +38,12 @@ from pathlib import Path
 import numpy as np
 import structlog
 
+from faithpilot import clock
 from faithpilot.camera import CameraModel
 from faithpilot.config import ConfigError, FaithpilotConfig, load_config
 from faithpilot.control.commands import Release, angle_to_stick_us
 from faithpilot.control.core import FlightCore
-from faithpilot.drivers.channels import RcFrame
+from faithpilot.drivers.channels import RcFrame, from_wire
 from faithpilot.drivers.fc_link import Telemetry
 from faithpilot.recording import Recorder, RecordingCore, transition_dicts
 from faithpilot.sim.scenario import Scenario, cruise_drag_per_s, default_scenario, offset_scenario
@@ -108,11 +116,19 @@ class World:
 
     def read_camera(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
         """Events and IMU samples in (last read, t_us]; the vehicle must already be stepped to t_us."""
+        return self.render_window(self.take_window(), t_us)
+
+    def take_window(self) -> np.ndarray:
+        """The vehicle's states since the last camera read plus the one before them; the next window starts here."""
         window = self._window
+        self._window = window[-1:]
+        return window
+
+    def render_window(self, window: np.ndarray, t_us: int) -> tuple[np.ndarray, np.ndarray]:
+        """Events and IMU samples in (last read, t_us] along `window` (from take_window, spanning up to t_us)."""
         events = self.camera_sim.advance(t_us, pose_at_from_states(window))
         imu = imu_window(window, self._imu_t_us, t_us, self.config.sim.imu, self.imu_noise)
         self._imu_t_us = t_us
-        self._window = window[-1:]
         return events, imu
 
     def telemetry(self, t_us: int, backend: str) -> Telemetry:
@@ -186,6 +202,13 @@ class FlightResult:
     wall_s: float
     end_reason: str
     recorder: Recorder | None = field(default=None, repr=False)
+    #: Only for a flight of the real flight process (fly_realtime).
+    realtime: "RealtimeStats | None" = None
+
+    def save_recording(self, path: str | Path) -> Path:
+        """The replayable recording (the flight was flown with keep_inputs=True)."""
+        transitions = self.transitions if self.realtime is None else self.realtime.clock_transitions
+        return self.recorder.save(path, transitions, self.states)
 
     def timeline_lines(self) -> list[str]:
         t0 = int(self.states["t_us"][0])
@@ -321,6 +344,232 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
     )
 
 
+# ----- real-time driver: the flight process against the device twins ----------------------------------------------
+@dataclass
+class RealtimeStats:
+    """What the slow-motion run adds to a flight: its speed, the flight process's exit code, every RC frame the iNav
+    twin received, and how far the world lagged the clock when it handed a camera read over."""
+
+    speed: float
+    exit_code: int
+    #: (clock s, wire-order µs) of every RC frame received by the iNav twin.
+    rc_commands: list[tuple[float, tuple[int, ...]]]
+    #: Roll channel (µs) of each of those frames, by name whatever the wire order.
+    roll_us: np.ndarray
+    #: Per camera read: clock time of the push minus the read's end in world time, µs.
+    push_lag_us: np.ndarray
+    #: The flight process's transitions in its own (clock) time, as its recording holds them; the flight's
+    #: `transitions` and `batches` are in world time (clock time minus world_offset_us).
+    clock_transitions: list[dict]
+    world_offset_us: int
+
+
+def realtime_pilot_frame(config: FaithpilotConfig) -> RcFrame:
+    """The pilot's sticks of the virtual flight (level cruise at hover throttle, armed) with the override switch
+    where faithpilot may fly on this backend (MSP: the RC OVERRIDE box on; MAVLink: the pilot's switch off)."""
+    from faithpilot.bench.latency import pilot_frame
+
+    cruise = pilot_cruise_frame(config)
+    switches = pilot_frame(config, override_on=True, armed=True, throttle_us=cruise.throttle_us)
+    return switches.with_flight(pitch_us=cruise.pitch_us)
+
+
+class RealtimeWorld:
+    """The world behind the twins, in world µs = clock µs since the start (faithpilot.clock): a thread steps the
+    vehicle and renders its path into the fake camera every sim.scenario.camera_read_ms (events and IMU at their
+    world times, the camera's device clock); what the iNav twin flies (`on_rc`) steers the vehicle from that
+    instant on; the TFMini twin reads the vehicle's slant range; the iNav twin reports its attitude and rates."""
+
+    def __init__(self, world: World, rig, scenario: Scenario, duration_s: float | None):
+        self.world = world
+        self.rig = rig
+        self.scenario = scenario
+        self.backend = rig.backend
+        self.read_us = round(world.config.sim.scenario.camera_read_ms * 1000)
+        max_s = scenario.max_duration_s if duration_s is None else min(duration_s, scenario.max_duration_s)
+        self.t0_us = world.vehicle.t_us
+        self.end_us = self.t0_us + round(max_s * 1e6)
+        self.end_reason = f"{max_s:g} s elapsed"
+        pole = scenario.poles[0]
+        self.end_along_m = scenario.along_course_m(pole.x_m, pole.y_m) + scenario.end_past_pole_m
+        self.push_lag_us: list[int] = []
+        self._lock = threading.Lock()  # the vehicle: stepped by the world thread and by on_rc on the loop thread
+        self._clock_t0_us: int | None = None
+        self._finished = False  # the world thread is done: the flight ends, the vehicle is not stepped any more
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self.error: BaseException | None = None
+        rig.inav.on_rc = self._on_rc
+        rig.tfmini.distance_m = self._range_m
+        self._publish_attitude()
+
+    def now_us(self) -> int:
+        return self.t0_us + clock.monotonic_us() - self._clock_t0_us
+
+    def world_offset_us(self) -> int:
+        """Clock µs minus world µs (0 when the world never started)."""
+        return 0 if self._clock_t0_us is None else self._clock_t0_us - self.t0_us
+
+    def start(self, stop: asyncio.Event) -> None:
+        """World time starts now; `stop` is set (on the loop) when the flight is over."""
+        self._loop, self._stop = asyncio.get_running_loop(), stop
+        with self._lock:
+            self._clock_t0_us = clock.monotonic_us()
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stopping.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    # ----- twin callbacks ---------------------------------------------------------------------------------------
+    def _on_rc(self, frame: RcFrame, t_s: float) -> None:
+        with self._lock:
+            if self._clock_t0_us is not None and not self._finished:
+                # the old channels up to now, the new ones from now on (never past the flight's end)
+                self.world.step_to(min(self.now_us(), self.end_us))
+                self._publish_attitude()
+            self.world.vehicle.set_rc(frame)
+
+    def _range_m(self) -> float:
+        with self._lock:
+            return self.world.range_m()
+
+    def _publish_attitude(self) -> None:
+        tel = self.world.telemetry(0, self.backend)
+        self.rig.inav.set_attitude(tel.roll_rad, tel.pitch_rad, tel.yaw_rad)
+        self.rig.inav.set_rates(tel.p_radps, tel.q_radps, tel.r_radps)
+
+    # ----- the world thread -------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._fly()
+        except BaseException as exc:  # reported by fly_realtime; the flight must end either way
+            self.error = exc
+            self.end_reason = f"world failed: {exc!r}"
+        finally:
+            with self._lock:
+                self._finished = True
+            self._loop.call_soon_threadsafe(self._stop.set)
+
+    def _fly(self) -> None:
+        half_width_m = 0.5 * self.scenario.vehicle_width_m
+        t_next_us = self.t0_us + self.read_us
+        while not self._stopping.is_set():
+            wait_us = t_next_us - self.now_us()
+            if wait_us > 0:
+                clock.sleep_blocking(wait_us * 1e-6)
+            with self._lock:
+                t_us = min(max(t_next_us, self.now_us()), self.end_us)  # behind: catch up in one longer read
+                self.world.step_to(t_us)
+                self._publish_attitude()
+                window = self.world.take_window()
+                state = self.world.vehicle.snapshot()
+            events, imu = self.world.render_window(window, t_us)
+            self.rig.camera_backend.push(events, imu)
+            self.push_lag_us.append(self.now_us() - t_us)
+            if pole_clearance_m(state, self.scenario.poles)[0] < half_width_m:
+                self.end_reason = "contact with the pole"
+                return
+            if self.scenario.along_course_m(float(state["x_m"][0]), float(state["y_m"][0])) > self.end_along_m:
+                self.end_reason = f"{self.scenario.end_past_pole_m} m past the pole"
+                return
+            if t_us >= self.end_us:
+                return
+            t_next_us = t_us + self.read_us
+
+
+def _warm_up(scenario: Scenario, config: FaithpilotConfig) -> None:
+    """Load every pipeline kernel (faithpilot.pipeline.warmup) and the renderer's and event simulator's (on a
+    throwaway world), so the clocked flight does not begin with a second-long stall."""
+    from faithpilot.pipeline.warmup import warm_up
+
+    warm_up(config)
+    world = World(scenario, config)
+    t_us = world.vehicle.t_us + round(config.pipeline.batch_ms * 1000)
+    world.step_to(t_us)
+    world.read_camera(t_us)
+
+
+def fly_realtime(scenario: Scenario, config: FaithpilotConfig, speed: float, duration_s: float | None = None,
+                 keep_inputs: bool = False) -> FlightResult:
+    """One flight of the real flight process (faithpilot.app, config as given) against the device twins, with the
+    world and every part of the process on faithpilot.clock at `speed` (0.1: a tenth of real time).
+    `duration_s` caps the simulated flight (default: the scenario's end). Not deterministic: threads and real time."""
+    wall0 = time.perf_counter()
+    _warm_up(scenario, config)
+    world = World(scenario, config)
+    recorder = Recorder("closed_loop_realtime", config.model_dump(mode="json"), scenario.to_dict(),
+                        keep_inputs=keep_inputs)
+    recorder.meta["speed"] = speed
+    clock.set_speed(speed)
+    try:
+        code, history, rig, driver = asyncio.run(_fly_realtime(world, scenario, config, recorder, duration_s))
+    finally:
+        clock.reset()
+    if driver.error is not None:
+        raise RuntimeError(f"the simulated world failed: {driver.error!r}") from driver.error
+    states = world.all_states()
+    clock_transitions = transition_dicts(history)
+    offset_us = driver.world_offset_us()
+    recorder.meta["world_offset_us"] = offset_us
+    transitions = [{**tr, "t_us": tr["t_us"] - offset_us} for tr in clock_transitions]
+    batches = recorder.batch_log()
+    batches["t_us"] -= offset_us
+    avoid_started = any(tr["target"] == "AVOID" for tr in transitions)
+    min_distance_m = float(pole_clearance_m(states, scenario.poles).min())
+    commands = rig.rc_commands()
+    channels = config.drivers.channels
+    roll_us = np.array([from_wire(wire, channels).roll_us for _, wire in commands if len(wire) >= 4], dtype=np.int64)
+    stats = RealtimeStats(speed, code, commands, roll_us, np.array(driver.push_lag_us, dtype=np.int64),
+                          clock_transitions, offset_us)
+    return FlightResult(
+        scenario=scenario,
+        verdict=judge(min_distance_m, avoid_started, scenario.vehicle_width_m),
+        min_distance_m=min_distance_m,
+        avoid_started=avoid_started,
+        transitions=transitions,
+        states=states,
+        batches=batches,
+        flight_s=(int(states["t_us"][-1]) - int(states["t_us"][0])) * 1e-6,
+        wall_s=time.perf_counter() - wall0,
+        end_reason=driver.end_reason,
+        recorder=recorder,
+        realtime=stats,
+    )
+
+
+async def _fly_realtime(world: World, scenario: Scenario, config: FaithpilotConfig, recorder: Recorder,
+                        duration_s: float | None):
+    from faithpilot.app import recorded_process
+    from faithpilot.bench.latency import TwinRig
+    from faithpilot.sdnotify import Notifier
+    from faithpilot.types import empty_events, empty_imu
+
+    rig = TwinRig(config, empty_events(), empty_imu(0))  # the camera is fed by the world, not by the rig's feeder
+    driver = None
+    try:
+        rig.set_pilot(realtime_pilot_frame(config))
+        driver = RealtimeWorld(world, rig, scenario, duration_s)
+        process = recorded_process(rig.config, rig.devices, recorder, notifier=Notifier({}))
+        stop = asyncio.Event()
+        task = asyncio.create_task(process.run(stop))
+        # The world starts once the process can see it: the camera streaming, iNav answering and out of failsafe.
+        while not (task.done() or rig.camera_backend.streaming and rig.devices.fc.telemetry is not None
+                   and not rig.inav.failsafe):
+            await clock.sleep(0.005)
+        if not task.done():
+            driver.start(stop)
+        code = await task
+        return code, process.core.history, rig, driver
+    finally:
+        if driver is not None:
+            driver.close()
+        rig.close()
+
+
 # ----- output ------------------------------------------------------------------------------------------------------
 def write_plot(result: FlightResult, config: FaithpilotConfig, path: Path) -> Path:
     from faithpilot.sim.plot import plot_flight
@@ -345,18 +594,41 @@ def summary_lines(result: FlightResult) -> list[str]:
         f"verdict: {result.verdict}",
         f"min distance to pole surface: {result.min_distance_m:.3f} m (contact below {0.5 * sc.vehicle_width_m:.2f} m)",
         f"flight: {result.flight_s:.2f} s simulated in {result.wall_s:.2f} s wall ({result.end_reason})",
+        *realtime_lines(result.realtime),
         "timeline:",
         *("  " + line for line in result.timeline_lines()),
     ]
     return lines
 
 
+def realtime_lines(rt: RealtimeStats | None) -> list[str]:
+    if rt is None:
+        return []
+    lag_ms = rt.push_lag_us / 1000.0
+    lag = (f"p50 {np.median(lag_ms):.1f} ms, max {lag_ms.max():.1f} ms" if lag_ms.size else "no camera reads")
+    overrides = rt.roll_us[rt.roll_us != 1500]
+    roll = (f"{overrides.size} with roll off centre ({overrides.min()}..{overrides.max()} µs)" if overrides.size
+            else "none with roll off centre")
+    return [
+        f"real flight process at clock speed {rt.speed:g}: exit code {rt.exit_code}",
+        f"world behind the clock at each camera read (clock time): {lag}",
+        f"iNav twin received {len(rt.rc_commands)} RC frames, {roll}",
+    ]
+
+
 # ----- CLI ---------------------------------------------------------------------------------------------------------
 def add_arguments(parser) -> None:
     parser.add_argument("--config", help="config file (TOML); default: built-in defaults")
-    # Virtual time is the only driver so far (the real-time run of faithpilot.app against the twins is not built):
-    # --fast is accepted so scripts can ask for it explicitly, and is what runs either way.
-    parser.add_argument("--fast", action="store_true", help="virtual time, deterministic (the default and only mode)")
+    parser.add_argument("--fast", action="store_true", help="virtual time, deterministic (the default)")
+    parser.add_argument(
+        "--realtime", action="store_true",
+        help="fly the real flight process (faithpilot run's code and config) against the simulated devices on "
+        "pseudo-terminals and the fake USB camera, in slow motion at --speed (not deterministic; one flight)")
+    parser.add_argument("--speed", type=float, default=0.1,
+                        help="--realtime: clock seconds per real second (default 0.1: a tenth of real time; the "
+                        "renderer needs several CPU seconds per simulated second)")
+    parser.add_argument("--duration-s", type=float, default=None,
+                        help="--realtime: end the flight after this many simulated seconds (default: past the pole)")
     parser.add_argument("--out", default="out/sim", help="output directory (PNG, recordings, campaign CSV)")
     parser.add_argument("--scene", help="scene name or path (default: sim.scenario.scene)")
     parser.add_argument("--offset", type=float, default=0.0, help="pole offset from the course, m (+ = left)")
@@ -387,18 +659,31 @@ def run(args) -> int:
     configure_logging("console", "warning")
     seed = config.sim.seed if args.seed is None else args.seed
     out = Path(args.out)
+    if args.realtime:
+        if args.fast or args.trials:
+            print("faithpilot sim: --realtime flies one flight of the real process; --fast and --trials are for "
+                  "virtual time", file=sys.stderr)
+            return 2
+        try:
+            clock.check_speed(args.speed)
+        except ValueError as exc:
+            print(f"faithpilot sim --speed: {exc}", file=sys.stderr)
+            return 2
     if args.trials:
         from faithpilot.sim.campaign import run_campaign_cli
 
         return run_campaign_cli(config, args.trials, args.jobs, seed, args.low_texture, out)
     settings = config.sim.scenario
     scenario = offset_scenario(settings, args.offset, seed) if args.offset else default_scenario(settings, seed)
-    result = fly_virtual(scenario, config, keep_inputs=bool(args.record))
+    if args.realtime:
+        result = fly_realtime(scenario, config, args.speed, args.duration_s, keep_inputs=bool(args.record))
+    else:
+        result = fly_virtual(scenario, config, keep_inputs=bool(args.record))
     for line in summary_lines(result):
         print(line)
     if not args.no_plot:
         print(f"plot: {write_plot(result, config, out / 'flight.png')}")
     if args.record:
-        path = result.recorder.save(args.record, result.transitions, result.states)
+        path = result.save_recording(args.record)
         print(f"recording: {path}")
-    return 0
+    return 0 if result.realtime is None else result.realtime.exit_code
