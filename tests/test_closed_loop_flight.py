@@ -2,8 +2,9 @@
 events. A pole on the course must be avoided without contact; a pole well off the course must not trigger anything.
 
 The flights are short (start 3.5 m from the pole, 2 s: without an avoidance the vehicle touches the pole after
-(3.5 - 0.25 - 0.25) m / 1.5 m/s = 2 s) and render one ray per pixel to keep CI fast. The pole "off the path"
-stands 1.5 m beside the course: 1 m clear of the swept width.
+(3.5 - 0.25 - 0.25) m / 1.5 m/s = 2 s) and render as the campaigns do (2 x 2 rays per pixel: at one ray the pole's
+fine stripes alias, its flow comes mostly from its two silhouettes, and the head-on flight decided only 1.2 m out,
+too late). The pole "off the path" stands 1.5 m beside the course: 1 m clear of the swept width.
 """
 
 import numpy as np
@@ -21,7 +22,7 @@ def _config() -> FaithpilotConfig:
     cfg = FaithpilotConfig()
     sim = cfg.sim.model_copy(
         update={
-            "events": cfg.sim.events.model_copy(update={"supersample": 1}),
+            "events": cfg.sim.events.model_copy(update={"supersample": 2}),
             "scenario": cfg.sim.scenario.model_copy(update={"start_distance_m": 3.5, "max_duration_s": 2.0}),
         }
     )
@@ -53,12 +54,6 @@ def test_pole_on_the_course_is_avoided(collision_flight):
     assert np.abs(r.states["y_m"] - start_y).max() > 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline false alarm: the FOE estimate jumps by 50-100+ px between batches (FAITH unbounded -> "
-    "intersection fallback), so it lands in the widened box of the pole or a side wall within ~0.5 s; "
-    "campaigns show the same on every near pass. Remove this marker when the FOE is stable.",
-)
 def test_pole_off_the_course_triggers_no_avoidance(near_pass_flight):
     r = near_pass_flight
     assert r.scenario.kind == "near_pass"

@@ -130,9 +130,9 @@ def test_foe_outside_the_image_is_unbounded_on_its_side(course_deg, elevation_de
     x, y = foe_px(CAMERA, course_deg, elevation_deg)
     assert not (0 <= x <= 240 and 0 <= y <= 180)
     cols = [fld.flow[k] for k in "xyuv"]
-    plain = estimate(*cols, seed=1, fallback_when_unbounded=False)
+    plain = estimate(*cols, seed=1)
     assert not plain.bounded and plain.side == side and plain.method == "faith" and not plain.low_confidence
-    fallback = estimate(*cols, seed=1)
+    fallback = estimate(*cols, seed=1, fallback_when_unbounded=True)
     assert fallback.method == "faith+fallback" and fallback.low_confidence
     assert not fallback.bounded and fallback.side == side
 
@@ -140,7 +140,7 @@ def test_foe_outside_the_image_is_unbounded_on_its_side(course_deg, elevation_de
 def test_fallback_answers_with_the_intersection_estimate():
     # Full flow, so the intersection method (which assumes it) finds the FOE exactly, outside the image too.
     fld = _field(16, 40.0, 4.0, n=500, full_flow=True)
-    result = estimate(*(fld.flow[k] for k in "xyuv"), seed=2)
+    result = estimate(*(fld.flow[k] for k in "xyuv"), seed=2, fallback_when_unbounded=True)
     assert result.method == "faith+fallback" and result.low_confidence and result.side == "right"
     assert np.hypot(result.x_px - fld.foe_x_px, result.y_px - fld.foe_y_px) < 0.5
 
@@ -157,3 +157,38 @@ def test_feasible_region_of_two_half_planes():
     # X ≤ 100 (flow to +x at x=100) and Y ≥ 50 (flow to -y at y=50): the region left of and below them.
     a, b, c = np.array([1.0, 0.0]), np.array([0.0, -1.0]), np.array([-100.0, 50.0])
     assert feasible_region_bbox(a, b, c, 20.0, 120.0, 1e-9, 240.0, 180.0) == (0.0, 100.0, 50.0, 180.0)
+
+
+@pytest.mark.parametrize("course_deg, elevation_deg", [(0.0, 0.0), (-18.0, 6.0), (15.0, -10.0)])
+def test_region_holds_the_true_foe_and_the_estimate(course_deg, elevation_deg):
+    fld = _field(21, course_deg, elevation_deg, n=1000, noise=FlowNoise())
+    result = estimate(*(fld.flow[k] for k in "xyuv"), seed=3)
+    x0, x1, y0, y1 = result.region_px
+    assert x0 <= result.x_px <= x1 and y0 <= result.y_px <= y1
+    # Noisy vectors (FlowNoise: ~2° of direction noise) can cut the true FOE off by a few pixels, not more.
+    assert x0 - 5.0 <= fld.foe_x_px <= x1 + 5.0 and y0 - 5.0 <= fld.foe_y_px <= y1 + 5.0
+    # The region is the feasible area of the vectors that hold the estimate: recomputed, it is the same box.
+    vec = clean_vectors(*(fld.flow[k] for k in "xyuv"))
+    assert result.region_px == feasible_region_bbox(vec.a, vec.b, vec.c, result.x_px, result.y_px, 2.2e-12, 240.0, 180.0)
+
+
+def test_region_centre_answers_the_centre_of_the_region():
+    fld = _field(22, 8.0, -4.0, n=1000, noise=FlowNoise())
+    cols = [fld.flow[k] for k in "xyuv"]
+    hull = estimate(*cols, seed=4)
+    centred = estimate(*cols, seed=4, region_centre=True)
+    x0, x1, y0, y1 = hull.region_px
+    assert (centred.x_px, centred.y_px) == (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+    assert np.hypot(centred.x_px - fld.foe_x_px, centred.y_px - fld.foe_y_px) < 15.0
+
+
+def test_only_faith_has_a_region():
+    fld = _field(23, 0.0, 0.0, n=300)
+    cols = [fld.flow[k] for k in "xyuv"]
+    assert estimate(*cols, method="nesw").region_px is None
+    assert estimate(*cols, method="intersections").region_px is None
+    # The fallback keeps FAITH's region (its own answer has none).
+    wide = _field(24, 42.0, 0.0, n=500)
+    fallback = estimate(*(wide.flow[k] for k in "xyuv"), seed=1, fallback_when_unbounded=True)
+    assert fallback.method == "faith+fallback" and fallback.region_px is not None and fallback.region_px[1] == 240.0
+    assert estimate(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)).region_px is None

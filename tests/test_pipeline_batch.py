@@ -20,29 +20,50 @@ SCENE = ApproachScene(speed_mps=2.0, pole_x_m=(-0.3, 0.1), pole_depth_m=2.0, wal
 WARMUP_US, END_US = 300_000, 500_000
 
 
-@pytest.fixture(scope="module")
-def approach():
+def _fly_approach(config):
     events = approach_events(CAMERA, SCENE, 0, END_US, jitter_us=20.0, seed=1)
     imu = still_imu(0, END_US)
-    state = PipelineState.create(CONFIG)
+    state = PipelineState.create(config)
     results = []
-    for t_us, batch in batches(events, 0, END_US, int(CONFIG.pipeline.batch_ms * 1000)):
+    for t_us, batch in batches(events, 0, END_US, int(config.pipeline.batch_ms * 1000)):
         if t_us == WARMUP_US:
             # The far wall (TTC 6 s) shows flow only once its texture has moved: judge decisions after warm-up.
             state.decision = DecisionState()
-        results.append((t_us, run_batch(batch, imu, state, CONFIG)))
+        results.append((t_us, run_batch(batch, imu, state, config)))
     return [(t, r) for t, r in results if t >= WARMUP_US]
+
+
+@pytest.fixture(scope="module")
+def approach():
+    return _fly_approach(CONFIG)
+
+
+def _reference_decision_config():
+    decision = CONFIG.pipeline.decision.model_copy(update={"hit_test": "point", "consecutive_batches": 2})
+    return CONFIG.model_copy(update={"pipeline": CONFIG.pipeline.model_copy(update={"decision": decision})})
 
 
 def test_approach_to_pole_collides_and_rolls_to_the_farther_side(approach):
     decisions = [r.decision for _, r in approach]
+    needed = CONFIG.pipeline.decision.consecutive_batches
     assert decisions[-1].collision, decisions[-1].reason
     # The right half of the wall is twice as far as the left: roll right (+1), and never left.
     assert decisions[-1].roll_direction == +1, decisions[-1].reason
     assert all(d.roll_direction >= 0 for d in decisions), [d.reason for d in decisions]
-    # A collision takes two consecutive hits: the first batch after the reset cannot be one.
+    # A collision takes `needed` consecutive hits: the first needed - 1 batches after the reset cannot be one.
+    assert not any(d.collision for d in decisions[: needed - 1])
+    # The whole feasible FOE region must lie in the widened pole box: a batch whose region pokes out (by a pixel,
+    # here, once) restarts the count, so allow one such restart on top of the first needed - 1 batches.
+    assert sum(d.collision for d in decisions) >= len(decisions) - 2 * needed, [d.reason for d in decisions]
+    # Once collided it stays collided for the last few batches (the pole only gets closer).
+    assert all(d.collision for d in decisions[-needed:]), [d.reason for d in decisions]
+
+
+def test_approach_with_the_reference_point_test_collides_on_nearly_every_batch():
+    decisions = [r.decision for _, r in _fly_approach(_reference_decision_config())]
     assert not decisions[0].collision
     assert sum(d.collision for d in decisions) >= len(decisions) - 2
+    assert all(d.roll_direction >= 0 for d in decisions)
 
 
 def test_approach_priority_obstacle_is_the_pole_with_its_true_ttc(approach):

@@ -12,8 +12,9 @@ from faithpilot.pipeline.settings import DecisionSettings
 SETTINGS = DecisionSettings(box_margin=0.5, ttc_threshold_s=2.5, consecutive_batches=2)
 
 
-def foe(x=120.0, y=90.0, n=500, low=False):
-    return FoeResult(x, y, score=0.9, bounded=True, side=None, method="faith", low_confidence=low, n_vectors=n)
+def foe(x=120.0, y=90.0, n=500, low=False, bounded=True):
+    return FoeResult(x, y, score=0.9, bounded=bounded, side=None if bounded else "up", method="faith",
+                     low_confidence=low, n_vectors=n)
 
 
 def ob(label, x0, x1, y0, y1, ttc, size=50):
@@ -50,7 +51,8 @@ NEAR_WALL_LEFT = ob(3, 0, 90, 0, 179, 4.0)
         ("farthest wins, not nearest", foe(), obstacles(POLE, NEAR_WALL_LEFT, WALL_RIGHT), 1, True, +1, 2, "cluster 1"),
         ("one cluster", foe(), obstacles(POLE), 1, True, 0, 2, "one cluster: cannot choose a side"),
         ("same centre", foe(), obstacles(POLE, ob(5, 90, 140, 0, 10, 8.0)), 1, True, 0, 2, "cannot choose a side"),
-        ("low-confidence FOE still counts", foe(low=True), obstacles(POLE, WALL_RIGHT), 1, True, 1, 2, "low confidence"),
+        ("low-confidence FOE is no hit", foe(low=True), obstacles(POLE, WALL_RIGHT), 1, False, 0, 0, "low confidence"),
+        ("unbounded FOE is no hit", foe(bounded=False), obstacles(POLE, WALL_RIGHT), 1, False, 0, 0, "unbounded (up)"),
         ("counter reset by a miss", foe(x=10.0), obstacles(POLE, WALL_RIGHT), 5, False, 0, 0, "outside"),
     ],
 )
@@ -69,8 +71,8 @@ def test_sequence_first_hit_collision_reset_and_again():
     seq = [
         (obstacles(POLE, WALL_RIGHT), False, 0),
         (obstacles(POLE, WALL_RIGHT), True, +1),
-        # The far cluster is now on the left: the side is chosen afresh each batch.
-        (obstacles(POLE, WALL_LEFT), True, -1),
+        # The far cluster is now on the left for one batch: the two earlier hits outvote it.
+        (obstacles(POLE, WALL_LEFT), True, +1),
         (obstacles(ob(0, 100, 130, 20, 170, 9.0), WALL_LEFT), False, 0),  # TTC high: reset
         (obstacles(POLE, WALL_LEFT), False, 0),  # counting starts again
         (obstacles(POLE, WALL_LEFT), True, -1),
@@ -79,6 +81,30 @@ def test_sequence_first_hit_collision_reset_and_again():
         d = decide(foe(), obs, state, SETTINGS)
         assert (d.collision, d.roll_direction) == (collision, roll), f"step {i}: {d.reason}"
     assert state.consecutive == 2
+
+
+def test_roll_vote_majority_of_the_run_and_ties_to_the_newest():
+    state = DecisionState()
+    three = SETTINGS.model_copy(update={"consecutive_batches": 3})
+    # left, right, right: the majority (right) wins although the first hit said left.
+    rolls = [decide(foe(), obstacles(POLE, w), state, three).roll_direction for w in (WALL_LEFT, WALL_RIGHT, WALL_RIGHT)]
+    assert rolls == [0, 0, +1]
+    assert state.roll_votes == 1
+    # Two more lefts: -1 overall, and the tie before it went to the newest choice (left).
+    d = decide(foe(), obstacles(POLE, WALL_LEFT), state, three)
+    assert (d.collision, d.roll_direction, state.roll_votes) == (True, -1, 0)
+    assert "roll left towards cluster 2" in d.reason
+    d = decide(foe(), obstacles(POLE, WALL_LEFT), state, three)
+    assert (d.roll_direction, state.roll_votes) == (-1, -1)
+    # A miss clears the votes with the count.
+    decide(foe(x=10.0), obstacles(POLE, WALL_LEFT), state, three)
+    assert (state.consecutive, state.roll_votes) == (0, 0)
+
+
+def test_reference_rule_counts_any_foe_when_configured():
+    loose = SETTINGS.model_copy(update={"hit_test": "point"})
+    d = decide(foe(low=True, bounded=False), obstacles(POLE, WALL_RIGHT), DecisionState(consecutive=1), loose)
+    assert d.collision and d.roll_direction == 1 and "low confidence" in d.reason
 
 
 def test_one_batch_suffices_when_configured():
@@ -112,3 +138,44 @@ def test_property_decide_never_raises(rows, fx, fy, n, start):
     assert d.roll_direction in (-1, 0, 1) and d.reason
     assert d.collision == (state.consecutive >= SETTINGS.consecutive_batches)
     assert not d.collision or d.roll_direction == 0 or obs.size >= 2
+
+
+def test_foe_side_rule_rolls_away_from_the_obstacle():
+    rule = SETTINGS.model_copy(update={"roll_rule": "foe_side", "consecutive_batches": 1})
+    # POLE spans 100..130 px (centre 115): an FOE at 120 passes it on the right, one at 110 on the left, whatever
+    # the far cluster says.
+    assert decide(foe(x=120.0), obstacles(POLE, WALL_LEFT), DecisionState(), rule).roll_direction == +1
+    assert decide(foe(x=110.0), obstacles(POLE, WALL_RIGHT), DecisionState(), rule).roll_direction == -1
+    # It needs no second cluster.
+    d = decide(foe(x=110.0), obstacles(POLE), DecisionState(), rule)
+    assert d.collision and d.roll_direction == -1 and "roll left" in d.reason
+    assert decide(foe(x=115.0), obstacles(POLE), DecisionState(), rule).roll_direction == 0
+
+
+def _region_foe(region, x=115.0, y=90.0):
+    return FoeResult(x, y, score=0.9, bounded=False, side="up", method="faith+fallback", low_confidence=True,
+                     n_vectors=500, region_px=region)
+
+
+@pytest.mark.parametrize(
+    "region, hit",
+    [
+        ((110.0, 125.0, 0.0, 100.0), True),  # open to the top, inside the tall pole box (85..145, -55..245)
+        ((84.0, 125.0, 0.0, 100.0), False),  # pokes out of the widened box on the left
+        ((90.0, 146.0, 30.0, 60.0), False),  # wider than the widened box
+        ((85.0, 145.0, -55.0, 245.0), True),  # the widened box itself (inclusive)
+    ],
+)
+def test_region_hit_needs_the_whole_region_inside_the_widened_box(region, hit):
+    one = SETTINGS.model_copy(update={"consecutive_batches": 1})
+    # Unbounded and low confidence: the region test judges the region, not those flags.
+    d = decide(_region_foe(region), obstacles(POLE, WALL_RIGHT), DecisionState(), one)
+    assert d.collision == hit, d.reason
+    assert ("region x" in d.reason) and (("not inside" in d.reason) != hit)
+
+
+def test_region_inside_a_floor_box_needs_the_region_low_too():
+    floor = ob(0, 0, 239, 120, 179, 1.0)  # full width, bottom third: widened y 90..209
+    one = SETTINGS.model_copy(update={"consecutive_batches": 1})
+    assert not decide(_region_foe((110.0, 125.0, 0.0, 100.0)), obstacles(floor, WALL_RIGHT), DecisionState(), one).collision
+    assert decide(_region_foe((110.0, 125.0, 95.0, 130.0)), obstacles(floor, WALL_RIGHT), DecisionState(), one).collision

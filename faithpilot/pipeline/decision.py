@@ -1,12 +1,26 @@
 """The avoidance decision: is the vehicle heading into the most urgent obstacle, and which way to roll.
 
 Collision: the FOE lies inside the priority obstacle's box widened by box_margin·width (x) and box_margin·height (y)
-on each side, and its mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch that
-fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5; "consecutive"
-here means consecutive). Roll: towards the obstacle with the highest mean TTC, by the sign of the difference of the
-box centres' x (+1 = larger image x = right), chosen afresh every batch. The reference latched the first choice; here
-the state machine commits to a manoeuvre when it enters AVOID, and a latch would also freeze a choice made before
-the far side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow).
+on each side, and that box's mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch
+that fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5;
+"consecutive" here means consecutive). What "the FOE lies inside" means is hit_test:
+- "region" (default): the whole of FAITH's feasible FOE region (FoeResult.region_px: where the FOE can be, given the
+  vectors that agree with the estimate) lies inside the widened box. A region left open towards the top by mostly
+  vertical edges still hits a pole's tall box, but not the floor's; a region wider than the box is no evidence.
+  A method without a region is judged as "confident".
+- "confident": the point estimate, counted only when it is bounded and not low confidence.
+- "point": the point estimate, whatever its confidence (the reference).
+On recorded straight flights of campaign trials (faithpilot.sim), counting every point made nearly every near pass a
+false alarm: FAITH comes back unbounded on about two thirds of a textured-pole flight's batches, and the fallback's
+answer jumps by 50-100 px between batches.
+
+Roll (roll_rule "ttc", the default): towards the obstacle with the highest mean TTC, by the sign of the difference
+of the box centres' x (+1 = larger image x = right); roll_rule "foe_side": away from the priority obstacle, towards
+the side of its box centre on which the FOE lies (the course passes the obstacle on that side, so the shortest way
+out). Either is chosen at every hit and decided by a vote over the current run of consecutive hits (a tie
+goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
+side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh
+every batch follows single-batch noise instead. The state machine commits to the side when it enters AVOID.
 """
 
 from __future__ import annotations
@@ -27,6 +41,8 @@ if TYPE_CHECKING:
 class DecisionState:
     #: Batches in a row that passed the collision test.
     consecutive: int = 0
+    #: Sum of the roll choices (+1 / -1 / 0) of those batches.
+    roll_votes: int = 0
 
 
 @dataclass(frozen=True)
@@ -56,6 +72,12 @@ def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float)
     )
 
 
+def region_in_box(region_px: tuple[float, float, float, float], ob: np.void, box_margin: float) -> bool:
+    """Whether the whole region (x_min, x_max, y_min, y_max) lies in the obstacle's widened box."""
+    x_min, x_max, y_min, y_max = region_px
+    return foe_in_box(x_min, y_min, ob, box_margin) and foe_in_box(x_max, y_max, ob, box_margin)
+
+
 def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
     """Roll towards the obstacle with the highest mean TTC, relative to the priority one (obstacles[0])."""
     others = obstacles[1:][np.isfinite(obstacles["mean_ttc_s"][1:])]
@@ -73,11 +95,21 @@ def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
     return roll, f"roll {side} towards cluster {int(safest['label'])} (mean TTC {safest['mean_ttc_s']:.2f} s)"
 
 
+def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
+    """Roll towards the side of the obstacle's box centre on which the FOE lies."""
+    offset_px = foe_x_px - _centre_x_px(ob)
+    if offset_px == 0.0:
+        return 0, "the FOE is on the obstacle's centre: cannot choose a side"
+    roll = 1 if offset_px > 0.0 else -1
+    return roll, f"roll {'right' if roll > 0 else 'left'}: the FOE is {abs(offset_px):.0f} px on that side of the obstacle's centre"
+
+
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
     """One batch's decision; updates `state` (the consecutive-hit count)."""
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
         state.consecutive = 0
+        state.roll_votes = 0
         return Decision(False, 0, reason, priority)
 
     if foe is None or foe.n_vectors == 0:
@@ -92,14 +124,28 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
         return clear("no cluster has a finite TTC", priority)
     foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
     box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
-    if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin):
-        return clear(f"{foe_text} outside the widened box of {box_text}", priority)
+    if settings.hit_test == "region" and foe.region_px is not None:
+        x0, x1, y0, y1 = foe.region_px
+        foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
+        if not region_in_box(foe.region_px, priority, settings.box_margin):
+            return clear(f"{foe_text} not inside the widened box of {box_text}", priority)
+    else:
+        if settings.hit_test != "point" and (foe.low_confidence or not foe.bounded):
+            why = "low confidence" if foe.low_confidence else f"unbounded ({foe.side})"
+            return clear(f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px {why}: no evidence of a course", priority)
+        if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin):
+            return clear(f"{foe_text} outside the widened box of {box_text}", priority)
     if ttc_s >= settings.ttc_threshold_s:
         return clear(f"{foe_text} inside {box_text}, but TTC >= {settings.ttc_threshold_s:.2f} s", priority)
 
     state.consecutive += 1
+    roll, why = roll_from_foe_side(foe.x_px, priority) if settings.roll_rule == "foe_side" else choose_roll(obstacles)
+    state.roll_votes += roll
     hits = f"{state.consecutive} consecutive hit(s), {settings.consecutive_batches} needed"
     if state.consecutive < settings.consecutive_batches:
         return Decision(False, 0, f"{hits}: {foe_text} inside {box_text}", priority)
-    roll, why = choose_roll(obstacles)
-    return Decision(True, roll, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)
+    voted = roll if state.roll_votes == 0 else (1 if state.roll_votes > 0 else -1)
+    if voted != roll:
+        side = "right" if voted > 0 else "left"
+        why = f"roll {side} by the vote of the hits ({state.roll_votes:+d}; this batch: {why})"
+    return Decision(True, voted, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)

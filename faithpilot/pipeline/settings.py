@@ -96,8 +96,14 @@ class FoeSettings(Section):
     max_vectors: int = Field(2000, ge=10, le=1_000_000)
     #: Seed of the estimator's RNG (batch k of a run uses seed + k); none draws from the OS. Reference: 5489.
     seed: int | None = Field(5489, ge=0)
+    #: FAITH answers the centre of the feasible region left by every vector consistent with its best hull, instead
+    #: of the centre of that hull (a handful of vectors). Closed-loop recordings: median |y error| 29.7 -> 15.6 px,
+    #: but more false alarms with the point tests of pipeline.decision (3/8 near passes against 1/8), so off.
+    #: Reference: false (the hull's bounding-box centre).
+    region_centre: bool = False
     #: Fall back to the vector-intersection estimate (flagged low confidence) when the FAITH area is unbounded.
-    fallback_when_unbounded: bool = True
+    #: Off: it made normal-flow FOE worse (sparse-edge bench 11.7° -> 13.2°) and changed no closed-loop decision.
+    fallback_when_unbounded: bool = False
     #: Fewer valid (finite, non-zero) vectors than this: the estimate is flagged low confidence.
     min_vectors: int = Field(10, ge=1, le=100_000)
     #: Vector intersections (Buczko & Willert): RANSAC pair draws. Reference: 100.
@@ -124,8 +130,10 @@ class TtcSettings(Section):
 
 
 class ClusteringSettings(Section):
-    #: DBSCAN radius on (x/width, y/height, z-scored TTC). Paper: 0.2.
-    eps: float = Field(0.2, gt=0.0, le=10.0)
+    #: DBSCAN radius on (x/width, y/height, ttc_weight * z-scored TTC). At 0.2 (48 px of x) the pole merged with the
+    #: floor and walls beside it into boxes that held a near pass's FOE; at 0.1 it split into its two silhouettes,
+    #: neither of whose boxes holds the FOE between them. Paper: 0.2.
+    eps: float = Field(0.15, gt=0.0, le=10.0)
     #: DBSCAN core-point count. Paper: 20 (reference code: 10 neighbours + itself).
     min_samples: int = Field(20, ge=2, le=10_000)
     #: Weight of the z-scored TTC axis against the normalised image axes.
@@ -144,7 +152,13 @@ class DecisionSettings(Section):
     #: Collision when the priority obstacle's mean TTC is under this, s. Reference: 7.0 cluster units ~ 3.3 s.
     ttc_threshold_s: float = Field(2.5, gt=0.0, le=100.0)
     #: Consecutive colliding batches needed. Reference: 2 (col_timer > 1).
-    consecutive_batches: int = Field(2, ge=1, le=100)
+    consecutive_batches: int = Field(3, ge=1, le=100)
+    #: What counts as the FOE inside the box (pipeline.decision): "region" = FAITH's whole feasible FOE region,
+    #: "confident" = a bounded, not low-confidence point, "point" = any point estimate. Reference: "point".
+    hit_test: Literal["region", "confident", "point"] = "region"
+    #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
+    #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
+    roll_rule: Literal["ttc", "foe_side"] = "ttc"
 
 
 class PipelineSettings(Section):

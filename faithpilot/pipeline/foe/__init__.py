@@ -43,13 +43,17 @@ class FoeResult:
     low_confidence: bool
     #: Vectors used (finite, non-zero, after subsampling).
     n_vectors: int
+    #: (x_min, x_max, y_min, y_max) px: bounding box of the area the FOE can occupy given the vectors that agree with
+    #: FAITH's answer (the image rectangle cut by their half-planes); None for the other methods or no estimate.
+    region_px: tuple[float, float, float, float] | None = None
 
 
 def _run_method(method: str, vec: Vectors, seed: int | None, width_px: float, height_px: float,
                 settings: FoeSettings, memory: HalfplaneMemory | None, t_us: int | None) -> Estimate:
     if method == "faith":
         return faith(vec, seed, width_px, height_px, iterations=settings.iterations,
-                     max_failures=settings.max_failures, tolerance=settings.tolerance)
+                     max_failures=settings.max_failures, tolerance=settings.tolerance,
+                     region_centre=settings.region_centre)
     if method == "nesw":
         return nesw(vec, width_px, height_px)
     if method == "intersections":
@@ -73,7 +77,7 @@ def estimate_vectors(vec: Vectors, settings: FoeSettings, seed: int | None, widt
         backup = _run_method("intersections", vec, seed, width_px, height_px, settings, memory, t_us)
         if backup.ok:
             # Keep FAITH's verdict on boundedness and side: it is the better judge of where the course lies.
-            est = Estimate(backup.x_px, backup.y_px, est.bounded, est.side)
+            est = Estimate(backup.x_px, backup.y_px, est.bounded, est.side, region=est.region)
             method += "+fallback"
         else:
             fallback = False
@@ -88,6 +92,7 @@ def estimate_vectors(vec: Vectors, settings: FoeSettings, seed: int | None, widt
         method=method,
         low_confidence=fallback or not est.ok or vec.n < settings.min_vectors,
         n_vectors=vec.n,
+        region_px=est.region if est.ok else None,
     )
 
 

@@ -8,7 +8,9 @@ Follows the authors' MATLAB FAITH_FOE.m as specified in faith_reference.md §3, 
 - the vector draw is a partial Fisher-Yates shuffle: uniform over the untried vectors like the reference's
   re-draw loop, without its unbounded retries; the generator is a splitmix64 stream owned by the call (no global
   RNG state shared between threads, and a Python twin can replay it exactly);
-- `bounded` is judged on the feasible region of all vectors consistent with the estimate (see `faith`).
+- `bounded` is judged on the feasible region of all vectors consistent with the estimate (see `faith`);
+- optionally (`region_centre`, the default) the answer is that region's bounding-box centre rather than the best
+  hull's: the hull holds only the ~5 vectors of one iteration, the region every vector that agrees with it.
 The cumulative stop rule, the line order (boundaries first, then insertion order), the "latest rule" point prune,
 the on-line line prune and the bounding-box-centre score are the reference's.
 """
@@ -173,12 +175,14 @@ def _faith_kernel(a, b, c, width_px, height_px, iterations, max_failures, tol_px
 
 
 def faith(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, iterations: int,
-          max_failures: int, tolerance: float) -> Estimate:
-    """FAITH on validated vectors; the estimate is the centre of the best hull's bounding box.
+          max_failures: int, tolerance: float, region_centre: bool = False) -> Estimate:
+    """FAITH on validated vectors; the estimate is the centre of the best hull's bounding box, or with
+    region_centre the centre of the feasible region's bounding box (see below).
 
     `bounded` is False when the feasible area (the image rectangle cut by every half-plane that holds the
     estimate) reaches the image border: by Appendix II an area left open by the vectors means the course lies
-    outside the field of view; `side` names the border nearest the estimate among those reached.
+    outside the field of view; `side` names the border nearest the estimate among those reached. That area's
+    bounding box is returned as `region`: where the FOE can be, given the vectors that agree with the estimate.
     """
     if vec.n == 0:
         return NO_ESTIMATE
@@ -194,5 +198,12 @@ def faith(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, 
     # Boundedness from all vectors consistent with the estimate, not from the best hull alone: the stop rule
     # ends an iteration after about five vectors, whose hull is open towards some border wherever the FOE is.
     region = feasible_region_bbox(a, b, c, x_px, y_px, float(tolerance), float(width_px), float(height_px))
-    side = side_of_touch(*touches_border(*region, width_px, height_px), x_px, y_px, width_px, height_px)
-    return Estimate(x_px, y_px, side is None, side, support=score / vec.n)
+    touch = touches_border(*region, width_px, height_px)
+    support = score / vec.n
+    if region_centre:
+        # The support is counted afresh at the new point.
+        x_px = 0.5 * (region[0] + region[1])
+        y_px = 0.5 * (region[2] + region[3])
+        support = None
+    side = side_of_touch(*touch, x_px, y_px, width_px, height_px)
+    return Estimate(x_px, y_px, side is None, side, support=support, region=tuple(float(r) for r in region))

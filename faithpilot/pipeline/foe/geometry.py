@@ -51,6 +51,8 @@ class Estimate:
     side: str | None
     ok: bool = True
     support: float | None = None
+    #: (x_min, x_max, y_min, y_max) px of the feasible region around the answer, when the method has one (FAITH).
+    region: tuple[float, float, float, float] | None = None
 
 
 NO_ESTIMATE = Estimate(np.nan, np.nan, False, None, ok=False)
