@@ -121,9 +121,14 @@ class MonotonicClock:
 
 
 def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray], Any]:
-    """The vision pipeline as one function of a batch (events, imu) -> BatchResult, keeping its state."""
-    from faithpilot.pipeline.batch import PipelineState, run_batch
+    """The vision pipeline as one function of a batch (events, imu) -> BatchResult, keeping its state.
 
+    Every kernel is loaded first (compiled on a cold cache), so none compiles mid-flight; until then no decision
+    arrives and the pipeline-freshness failsafe holds."""
+    from faithpilot.pipeline.batch import PipelineState, run_batch
+    from faithpilot.pipeline.warmup import warm_up
+
+    log.info("pipeline_ready", warm_up_s=round(warm_up(config), 2))
     state = PipelineState.create(config)
     return lambda events, imu: run_batch(events, imu, state, config)
 
