@@ -80,3 +80,17 @@ def test_cli_refuses_bad_realtime_options(capsys):
     assert "clock speed" in capsys.readouterr().err
     assert run(parser.parse_args(["--realtime", "--trials", "3"])) == 2
     assert "--realtime flies one flight" in capsys.readouterr().err
+
+
+def test_summary_warns_when_the_world_lagged_past_the_freshness_limit():
+    from faithpilot.sim.closed_loop import RealtimeStats, realtime_lines
+
+    def stats(lag_us):
+        return RealtimeStats(0.1, 0, [(0.0, (1833, 1500, 1400, 1500))], np.array([1833]), np.array(lag_us), [], 0,
+                             100_000)
+
+    ok = realtime_lines(stats([1_000, 2_000, 49_000]))
+    assert "p50 2.0 ms, max 49.0 ms" in ok[1]
+    assert "1 with roll off centre (1833..1833 µs)" in ok[2]
+    assert not any("WARNING" in line for line in ok)
+    assert "WARNING" in realtime_lines(stats([1_000, 51_000]))[-1]

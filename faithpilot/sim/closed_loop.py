@@ -362,6 +362,8 @@ class RealtimeStats:
     #: `transitions` and `batches` are in world time (clock time minus world_offset_us).
     clock_transitions: list[dict]
     world_offset_us: int
+    #: The shortest camera freshness limit (safety dvs/imu_timeout_ms), µs: a world lagging half of it is too slow.
+    freshness_limit_us: int
 
 
 def realtime_pilot_frame(config: FaithpilotConfig) -> RcFrame:
@@ -523,8 +525,9 @@ def fly_realtime(scenario: Scenario, config: FaithpilotConfig, speed: float, dur
     commands = rig.rc_commands()
     channels = config.drivers.channels
     roll_us = np.array([from_wire(wire, channels).roll_us for _, wire in commands if len(wire) >= 4], dtype=np.int64)
+    freshness_limit_us = 1000 * min(config.safety.dvs_timeout_ms, config.safety.imu_timeout_ms)
     stats = RealtimeStats(speed, code, commands, roll_us, np.array(driver.push_lag_us, dtype=np.int64),
-                          clock_transitions, offset_us)
+                          clock_transitions, offset_us, freshness_limit_us)
     return FlightResult(
         scenario=scenario,
         verdict=judge(min_distance_m, avoid_started, scenario.vehicle_width_m),
@@ -609,11 +612,16 @@ def realtime_lines(rt: RealtimeStats | None) -> list[str]:
     overrides = rt.roll_us[rt.roll_us != 1500]
     roll = (f"{overrides.size} with roll off centre ({overrides.min()}..{overrides.max()} µs)" if overrides.size
             else "none with roll off centre")
-    return [
+    lines = [
         f"real flight process at clock speed {rt.speed:g}: exit code {rt.exit_code}",
         f"world behind the clock at each camera read (clock time): {lag}",
         f"iNav twin received {len(rt.rc_commands)} RC frames, {roll}",
     ]
+    if lag_ms.size and lag_ms.max() > 0.5e-3 * rt.freshness_limit_us:
+        lines.append(f"WARNING: the world fell behind by more than half the camera freshness limit "
+                     f"({rt.freshness_limit_us / 1000:g} ms): the flight may have failsafed on a slow renderer; "
+                     "lower --speed")
+    return lines
 
 
 # ----- CLI ---------------------------------------------------------------------------------------------------------
