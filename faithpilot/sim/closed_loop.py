@@ -483,12 +483,9 @@ class RealtimeWorld:
             t_next_us = t_us + self.read_us
 
 
-def _warm_up(scenario: Scenario, config: FaithpilotConfig) -> None:
-    """Load every pipeline kernel (faithpilot.pipeline.warmup) and the renderer's and event simulator's (on a
-    throwaway world), so the clocked flight does not begin with a second-long stall."""
-    from faithpilot.pipeline.warmup import warm_up
-
-    warm_up(config)
+def _warm_up_world(scenario: Scenario, config: FaithpilotConfig) -> None:
+    """Load the renderer's and the event simulator's kernels on a throwaway world, so the clocked flight does not
+    begin with a second-long stall (app.make_pipeline loads the pipeline's)."""
     world = World(scenario, config)
     t_us = world.vehicle.t_us + round(config.pipeline.batch_ms * 1000)
     world.step_to(t_us)
@@ -500,15 +497,19 @@ def fly_realtime(scenario: Scenario, config: FaithpilotConfig, speed: float, dur
     """One flight of the real flight process (faithpilot.app, config as given) against the device twins, with the
     world and every part of the process on faithpilot.clock at `speed` (0.1: a tenth of real time).
     `duration_s` caps the simulated flight (default: the scenario's end). Not deterministic: threads and real time."""
+    from faithpilot.app import make_pipeline
+
     wall0 = time.perf_counter()
-    _warm_up(scenario, config)
+    _warm_up_world(scenario, config)
+    pipeline = make_pipeline(config)  # loads its kernels: now, not while the twins wait on the scaled clock
     world = World(scenario, config)
     recorder = Recorder("closed_loop_realtime", config.model_dump(mode="json"), scenario.to_dict(),
                         keep_inputs=keep_inputs)
     recorder.meta["speed"] = speed
     clock.set_speed(speed)
     try:
-        code, history, rig, driver = asyncio.run(_fly_realtime(world, scenario, config, recorder, duration_s))
+        code, history, rig, driver = asyncio.run(_fly_realtime(world, scenario, config, recorder, pipeline,
+                                                               duration_s))
     finally:
         clock.reset()
     if driver.error is not None:
@@ -544,14 +545,15 @@ def fly_realtime(scenario: Scenario, config: FaithpilotConfig, speed: float, dur
     )
 
 
-async def _fly_realtime(world: World, scenario: Scenario, config: FaithpilotConfig, recorder: Recorder,
+async def _fly_realtime(world: World, scenario: Scenario, config: FaithpilotConfig, recorder: Recorder, pipeline,
                         duration_s: float | None):
     from faithpilot.app import recorded_process
     from faithpilot.bench.latency import TwinRig
     from faithpilot.sdnotify import Notifier
     from faithpilot.types import empty_events, empty_imu
 
-    rig = TwinRig(config, empty_events(), empty_imu(0))  # the camera is fed by the world, not by the rig's feeder
+    # The camera is fed by the world, not by the rig's feeder.
+    rig = TwinRig(config, empty_events(), empty_imu(0), pipeline=pipeline)
     driver = None
     try:
         rig.set_pilot(realtime_pilot_frame(config))
