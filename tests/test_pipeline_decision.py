@@ -179,3 +179,15 @@ def test_region_inside_a_floor_box_needs_the_region_low_too():
     one = SETTINGS.model_copy(update={"consecutive_batches": 1})
     assert not decide(_region_foe((110.0, 125.0, 0.0, 100.0)), obstacles(floor, WALL_RIGHT), DecisionState(), one).collision
     assert decide(_region_foe((110.0, 125.0, 95.0, 130.0)), obstacles(floor, WALL_RIGHT), DecisionState(), one).collision
+
+
+def test_region_test_judges_a_bounded_confident_foe_by_its_point():
+    one = SETTINGS.model_copy(update={"consecutive_batches": 1})
+    # A bounded region poking out of the widened box (85..145): the point inside decides.
+    bounded = FoeResult(120.0, 90.0, score=0.9, bounded=True, side=None, method="faith", low_confidence=False,
+                        n_vectors=500, region_px=(110.0, 150.0, 80.0, 100.0))
+    d = decide(bounded, obstacles(POLE, WALL_RIGHT), DecisionState(), one)
+    assert d.collision and "region" not in d.reason
+    outside = FoeResult(150.0, 90.0, score=0.9, bounded=True, side=None, method="faith", low_confidence=False,
+                        n_vectors=500, region_px=(110.0, 150.0, 80.0, 100.0))
+    assert "outside" in decide(outside, obstacles(POLE, WALL_RIGHT), DecisionState(), one).reason

@@ -4,10 +4,12 @@ Collision: the FOE lies inside the priority obstacle's box widened by box_margin
 on each side, and that box's mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch
 that fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5;
 "consecutive" here means consecutive). What "the FOE lies inside" means is hit_test:
-- "region" (default): the whole of FAITH's feasible FOE region (FoeResult.region_px: where the FOE can be, given the
-  vectors that agree with the estimate) lies inside the widened box. A region left open towards the top by mostly
-  vertical edges still hits a pole's tall box, but not the floor's; a region wider than the box is no evidence.
-  A method without a region is judged as "confident".
+- "region" (default): a bounded, confident FOE (not low confidence) by its point; any other by its region: the whole
+  of FAITH's feasible FOE region (FoeResult.region_px: where the FOE can be, given the vectors that agree with the
+  estimate) must lie inside the widened box. A region left open towards the top by mostly vertical edges still hits
+  a pole's tall box, but not the floor's; a region wider than the box is no evidence. A method without a region is
+  judged as "confident". (The region alone, for bounded FOEs too, decided 0.5 s later on the analytic approach of
+  tests/test_app_e2e.py: a bounded region poking a pixel out of the box restarted the count.)
 - "confident": the point estimate, counted only when it is bounded and not low confidence.
 - "point": the point estimate, whatever its confidence (the reference).
 On recorded straight flights of campaign trials (faithpilot.sim), counting every point made nearly every near pass a
@@ -124,7 +126,8 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
         return clear("no cluster has a finite TTC", priority)
     foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
     box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
-    if settings.hit_test == "region" and foe.region_px is not None:
+    bounded_point = foe.bounded and not foe.low_confidence
+    if settings.hit_test == "region" and foe.region_px is not None and not bounded_point:
         x0, x1, y0, y1 = foe.region_px
         foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
         if not region_in_box(foe.region_px, priority, settings.box_margin):

@@ -153,8 +153,9 @@ class DecisionSettings(Section):
     ttc_threshold_s: float = Field(2.5, gt=0.0, le=100.0)
     #: Consecutive colliding batches needed. Reference: 2 (col_timer > 1).
     consecutive_batches: int = Field(3, ge=1, le=100)
-    #: What counts as the FOE inside the box (pipeline.decision): "region" = FAITH's whole feasible FOE region,
-    #: "confident" = a bounded, not low-confidence point, "point" = any point estimate. Reference: "point".
+    #: What counts as the FOE inside the box (pipeline.decision): "region" = a bounded, confident point, else FAITH's
+    #: whole feasible FOE region; "confident" = only a bounded, confident point; "point" = any point estimate.
+    #: Reference: "point".
     hit_test: Literal["region", "confident", "point"] = "region"
     #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
     #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
