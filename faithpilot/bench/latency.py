@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from faithpilot.app import FlightProcess, FlightStats
-from faithpilot.config import FaithpilotConfig
+from faithpilot.config import FaithpilotConfig, load_config
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sdnotify import Notifier
 from faithpilot.queues import DROPS
@@ -186,13 +186,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="measured flight time (after warm-up), s")
     parser.add_argument("--rate", type=float, default=1e6, help="event rate of the stream, events/s")
     parser.add_argument("--warmup-s", type=float, default=3.0, help="discarded start (numba load, engaging), s")
+    parser.add_argument("--config", default=None, help="config file (e.g. with pipeline.batch_ms = 10); default: built-in")
 
 
 def run(args) -> int:
     from faithpilot.logs import configure_logging
 
     configure_logging("console", "warning")
-    config = FaithpilotConfig()
+    config = load_config(args.config)
     period_us = 1e6 / config.control.rate_hz
     total_s = args.warmup_s + args.seconds
     print(f"generating and encoding {total_s:g} s of a {args.rate / 1e6:.2f} M events/s stream ...", flush=True)
