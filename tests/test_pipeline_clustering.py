@@ -179,3 +179,25 @@ def test_core_assignment_matches_brute_force(z_scale):
     # Each assigned label belongs to some core within eps of the point.
     assert all(got[i] in labels[within[i]] for i in hit)
     assert (core_labels_within_eps(points, cores[:0], labels[:0], 0.1) == -1).all()
+
+
+def test_y_weight_joins_the_fragments_of_an_upright_obstacle():
+    from faithpilot.pipeline.clustering import cluster as _cluster
+    from faithpilot.pipeline.settings import ClusteringSettings as _Settings
+    from faithpilot.types import FLOW_DTYPE as _FLOW
+
+    # Two 60-point columns at x = 120 px, y 0..59 and 90..149 px: a 31 px gap = 0.172 of the height, over eps 0.15;
+    # weighted by 0.7 it is 0.121, under it. Every TTC equal (z-score 0), a far cluster at x 10 px for contrast.
+    ys = np.r_[np.arange(60.0), 90.0 + np.arange(60.0)]
+    flow = np.zeros(ys.size + 60, dtype=_FLOW)
+    flow["x"][: ys.size] = 120.0
+    flow["y"][: ys.size] = ys
+    flow["x"][ys.size:] = 10.0
+    flow["y"][ys.size:] = np.arange(60.0)
+    flow["u"] = 100.0
+    ttc = np.ones(flow.size)
+    split = _cluster(flow, ttc, _Settings(eps=0.15, y_weight=1.0, max_points=1000), 240.0, 180.0)
+    joined = _cluster(flow, ttc, _Settings(eps=0.15, y_weight=0.7, max_points=1000), 240.0, 180.0)
+    assert split[0] >= 0 and split[0] != split[ys.size - 1]
+    assert joined[0] >= 0 and joined[0] == joined[ys.size - 1]
+    assert joined[-1] >= 0 and joined[-1] != joined[0]

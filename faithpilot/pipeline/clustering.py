@@ -101,7 +101,8 @@ def features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, 
     std = ttc.std()
     z = (ttc - ttc.mean()) / std if std > 0.0 else np.zeros_like(ttc)
     return np.column_stack(
-        (flow["x"].astype(np.float64) / width_px, flow["y"].astype(np.float64) / height_px, settings.ttc_weight * z)
+        (flow["x"].astype(np.float64) / width_px, settings.y_weight * flow["y"].astype(np.float64) / height_px,
+         settings.ttc_weight * z)
     )
 
 

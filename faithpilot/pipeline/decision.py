@@ -107,7 +107,7 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
 
 
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
-    """One batch's decision; updates `state` (the consecutive-hit count)."""
+    """One batch's decision; updates `state` (the consecutive-hit count and the roll votes)."""
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
         state.consecutive = 0

@@ -138,6 +138,10 @@ class ClusteringSettings(Section):
     min_samples: int = Field(20, ge=2, le=10_000)
     #: Weight of the z-scored TTC axis against the normalised image axes.
     ttc_weight: float = Field(1.0, ge=0.0, le=100.0)
+    #: Weight of the normalised y axis: below 1 joins the vertical fragments of an upright obstacle (0.7: first
+    #: collision on the analytic approach of test_app_e2e 0.84 s -> 0.54 s; recorded near passes still 0/8 false
+    #: alarms, 2/8 at 0.5). Reference: 0 (x only).
+    y_weight: float = Field(0.7, ge=0.0, le=100.0)
     #: Flow vectors faster than mean + this many std are dropped before clustering. Reference: 2.
     magnitude_outlier_std: float = Field(2.0, gt=0.0, le=100.0)
     #: DBSCAN runs on at most this many vectors (an even stride through the batch); the rest join the cluster of
