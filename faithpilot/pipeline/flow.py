@@ -19,7 +19,7 @@ import numpy as np
 
 from faithpilot.camera import CameraModel
 from faithpilot.jit import njit
-from faithpilot.pipeline.noise import NEVER_US, check_time_map, event_columns
+from faithpilot.pipeline.noise import NEVER_US, check_time_map, event_columns, new_time_map
 from faithpilot.pipeline.settings import FlowSettings
 from faithpilot.queues import count_drop
 from faithpilot.types import FLOW_DTYPE
@@ -33,9 +33,7 @@ class FlowState:
 
     @classmethod
     def create(cls, width_px: int, height_px: int) -> "FlowState":
-        if width_px < 1 or height_px < 1:
-            raise ValueError(f"FlowState: sensor size must be positive, got {width_px}x{height_px}")
-        return cls(np.full((2, width_px, height_px), NEVER_US, dtype=np.int64))
+        return cls(new_time_map("FlowState", width_px, height_px, 2))
 
 
 # Running sums of a plane fit in one float64 array: n, Σx, Σy, Στ, Σxx, Σyy, Σxy, Σxτ, Σyτ, Σττ, with x, y the

@@ -49,6 +49,13 @@ def check_time_map(array: np.ndarray, ndim: int, stage: str, name: str) -> None:
         raise ValueError(f"{stage}: {name} must be writable and C-contiguous; build it with create()")
 
 
+def new_time_map(owner: str, width_px: int, height_px: int, *leading: int) -> np.ndarray:
+    """int64 [*leading, width, height] per-pixel event times, all NEVER_US ("no event yet")."""
+    if width_px < 1 or height_px < 1:
+        raise ValueError(f"{owner}: sensor size must be positive, got {width_px}x{height_px}")
+    return np.full((*leading, width_px, height_px), NEVER_US, dtype=np.int64)
+
+
 @dataclass
 class NoiseState:
     """Persistent per-pixel state across batches."""
@@ -59,9 +66,7 @@ class NoiseState:
 
     @classmethod
     def create(cls, width_px: int, height_px: int) -> "NoiseState":
-        if width_px < 1 or height_px < 1:
-            raise ValueError(f"NoiseState: sensor size must be positive, got {width_px}x{height_px}")
-        return cls(np.full((width_px, height_px), NEVER_US, dtype=np.int64))
+        return cls(new_time_map("NoiseState", width_px, height_px))
 
 
 @njit
