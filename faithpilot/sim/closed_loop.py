@@ -326,7 +326,12 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
             heapq.heappush(queue, (t_us + periods_us[kind], kind, seq, None))
 
     states = world.all_states()
-    transitions = transition_dicts(core.history)
+    return _flight_result(scenario, states, transition_dicts(core.history), recorder.batch_log(),
+                          (int(states["t_us"][-1]) - t0_us) * 1e-6, wall0, end_reason, recorder)
+
+
+def _flight_result(scenario, states, transitions, batches, flight_s, wall0, end_reason, recorder, realtime=None):
+    """Score a flight (both drivers of the closed loop): did it avoid, how close did it come, the verdict."""
     avoid_started = any(tr["target"] == "AVOID" for tr in transitions)
     min_distance_m = float(pole_clearance_m(states, scenario.poles).min())
     return FlightResult(
@@ -336,11 +341,12 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
         avoid_started=avoid_started,
         transitions=transitions,
         states=states,
-        batches=recorder.batch_log(),
-        flight_s=(int(states["t_us"][-1]) - t0_us) * 1e-6,
+        batches=batches,
+        flight_s=flight_s,
         wall_s=time.perf_counter() - wall0,
         end_reason=end_reason,
         recorder=recorder,
+        realtime=realtime,
     )
 
 
@@ -521,28 +527,15 @@ def fly_realtime(scenario: Scenario, config: FaithpilotConfig, speed: float, dur
     transitions = [{**tr, "t_us": tr["t_us"] - offset_us} for tr in clock_transitions]
     batches = recorder.batch_log()
     batches["t_us"] -= offset_us
-    avoid_started = any(tr["target"] == "AVOID" for tr in transitions)
-    min_distance_m = float(pole_clearance_m(states, scenario.poles).min())
     commands = rig.rc_commands()
     channels = config.drivers.channels
     roll_us = np.array([from_wire(wire, channels).roll_us for _, wire in commands if len(wire) >= 4], dtype=np.int64)
     freshness_limit_us = 1000 * min(config.safety.dvs_timeout_ms, config.safety.imu_timeout_ms)
     stats = RealtimeStats(speed, code, commands, roll_us, np.array(driver.push_lag_us, dtype=np.int64),
                           clock_transitions, offset_us, freshness_limit_us)
-    return FlightResult(
-        scenario=scenario,
-        verdict=judge(min_distance_m, avoid_started, scenario.vehicle_width_m),
-        min_distance_m=min_distance_m,
-        avoid_started=avoid_started,
-        transitions=transitions,
-        states=states,
-        batches=batches,
-        flight_s=(int(states["t_us"][-1]) - int(states["t_us"][0])) * 1e-6,
-        wall_s=time.perf_counter() - wall0,
-        end_reason=driver.end_reason,
-        recorder=recorder,
-        realtime=stats,
-    )
+    return _flight_result(scenario, states, transitions, batches,
+                          (int(states["t_us"][-1]) - int(states["t_us"][0])) * 1e-6, wall0, driver.end_reason,
+                          recorder, realtime=stats)
 
 
 async def _fly_realtime(world: World, scenario: Scenario, config: FaithpilotConfig, recorder: Recorder, pipeline,
