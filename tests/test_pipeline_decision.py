@@ -9,7 +9,8 @@ from faithpilot.pipeline.foe import FoeResult
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE
 from faithpilot.pipeline.settings import DecisionSettings
 
-SETTINGS = DecisionSettings(box_margin=0.5, ttc_threshold_s=2.5, consecutive_batches=2)
+#: The table exercises the "ttc" roll rule (the reference's); the default "foe_side" has its own tests below.
+SETTINGS = DecisionSettings(box_margin=0.5, ttc_threshold_s=2.5, consecutive_batches=2, roll_rule="ttc")
 
 
 def foe(x=120.0, y=90.0, n=500, low=False, bounded=True):

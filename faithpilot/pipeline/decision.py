@@ -16,10 +16,11 @@ On recorded straight flights of campaign trials (faithpilot.sim), counting every
 false alarm: FAITH comes back unbounded on about two thirds of a textured-pole flight's batches, and the fallback's
 answer jumps by 50-100 px between batches.
 
-Roll (roll_rule "ttc", the default): towards the obstacle with the highest mean TTC, by the sign of the difference
-of the box centres' x (+1 = larger image x = right); roll_rule "foe_side": away from the priority obstacle, towards
-the side of its box centre on which the FOE lies (the course passes the obstacle on that side, so the shortest way
-out). Either is chosen at every hit and decided by a vote over the current run of consecutive hits (a tie
+Roll (roll_rule "foe_side", the default): away from the priority obstacle, towards the side of its box centre on
+which the FOE lies (the course passes the obstacle on that side, so the shortest way out; +1 = larger image x =
+right); roll_rule "ttc" (the reference's): towards the obstacle with the highest mean TTC, by the sign of the
+difference of the box centres' x. On recorded collision courses "foe_side" chose the right side in 172 of 174 hit
+batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over the current run of consecutive hits (a tie
 goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
 side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh
 every batch follows single-batch noise instead. The state machine commits to the side when it enters AVOID.

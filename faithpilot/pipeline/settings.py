@@ -163,7 +163,7 @@ class DecisionSettings(Section):
     hit_test: Literal["region", "confident", "point"] = "region"
     #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
     #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
-    roll_rule: Literal["ttc", "foe_side"] = "ttc"
+    roll_rule: Literal["ttc", "foe_side"] = "foe_side"
 
 
 class PipelineSettings(Section):
