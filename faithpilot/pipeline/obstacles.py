@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from faithpilot.pipeline.settings import ObstacleSettings
 from faithpilot.types import FLOW_DTYPE
 
 OBSTACLE_DTYPE = np.dtype(
@@ -55,3 +56,57 @@ def detect_obstacles(flow: np.ndarray, ttc_s: np.ndarray, labels: np.ndarray) ->
     out["mean_ttc_s"] = np.where(n_finite > 0, ttc_sum / np.maximum(n_finite, 1), np.nan)
     # argsort puts NaN last.
     return out[np.argsort(out["mean_ttc_s"], kind="stable")]
+
+
+def _is_silhouette(ob: np.void, max_aspect: float) -> bool:
+    width = float(ob["x_max_px"]) - float(ob["x_min_px"])
+    height = float(ob["y_max_px"]) - float(ob["y_min_px"])
+    return height > 0.0 and width <= max_aspect * height
+
+
+def join_silhouettes(obstacles: np.ndarray, settings: ObstacleSettings) -> np.ndarray:
+    """Join the silhouettes of one plain upright obstacle into one obstacle, priority order kept.
+
+    A silhouette is a thin, upright box. Taken in priority order, each silhouette not yet joined takes every later
+    one whose mean TTC is within silhouette_ttc_tolerance of its own, whose height overlaps the joined box's by
+    silhouette_min_y_overlap of the shorter, and whose horizontal gap to it is at most silhouette_max_gap_px. The
+    joined obstacle keeps the first one's label, spans the union of the boxes, and its mean TTC is the members'
+    mean weighted by their sizes. Wide clusters (a textured surface) are never joined.
+    """
+    if not settings.join_silhouettes or obstacles.size < 2:
+        return obstacles
+    thin = [np.isfinite(ob["mean_ttc_s"]) and _is_silhouette(ob, settings.silhouette_max_aspect) for ob in obstacles]
+    taken = np.zeros(obstacles.size, dtype=bool)
+    out = []
+    for i, seed in enumerate(obstacles):
+        if taken[i]:
+            continue
+        joined = seed.copy()
+        if thin[i]:
+            ttc_sum = float(seed["mean_ttc_s"]) * int(seed["size"])
+            for j in range(i + 1, obstacles.size):
+                other = obstacles[j]
+                if taken[j] or not thin[j] or not _joins(joined, seed, other, settings):
+                    continue
+                taken[j] = True
+                for key, pick in (("x_min_px", min), ("y_min_px", min), ("x_max_px", max), ("y_max_px", max)):
+                    joined[key] = pick(joined[key], other[key])
+                joined["size"] += other["size"]
+                ttc_sum += float(other["mean_ttc_s"]) * int(other["size"])
+            joined["mean_ttc_s"] = ttc_sum / int(joined["size"])
+        out.append(joined)
+    result = np.array(out, dtype=OBSTACLE_DTYPE)
+    return result[np.argsort(result["mean_ttc_s"], kind="stable")]
+
+
+def _joins(box: np.void, seed: np.void, other: np.void, settings: ObstacleSettings) -> bool:
+    """Whether `other` is another silhouette of the obstacle whose first silhouette is `seed`, now spanning `box`."""
+    seed_ttc_s, other_ttc_s = float(seed["mean_ttc_s"]), float(other["mean_ttc_s"])
+    if abs(other_ttc_s - seed_ttc_s) > settings.silhouette_ttc_tolerance * min(seed_ttc_s, other_ttc_s):
+        return False
+    overlap_px = min(box["y_max_px"], other["y_max_px"]) - max(box["y_min_px"], other["y_min_px"])
+    shorter_px = min(box["y_max_px"] - box["y_min_px"], other["y_max_px"] - other["y_min_px"])
+    if overlap_px < settings.silhouette_min_y_overlap * shorter_px:
+        return False
+    gap_px = max(other["x_min_px"] - box["x_max_px"], box["x_min_px"] - other["x_max_px"])
+    return gap_px <= settings.silhouette_max_gap_px

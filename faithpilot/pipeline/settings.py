@@ -150,6 +150,21 @@ class ClusteringSettings(Section):
     max_points: int = Field(1000, ge=50, le=100_000)
 
 
+class ObstacleSettings(Section):
+    #: Join the thin clusters of one plain upright obstacle into one box (pipeline.obstacles.join_silhouettes). A pole
+    #: with no texture shows events only at its two silhouettes, which DBSCAN keeps apart, and neither silhouette's
+    #: box holds the FOE between them. Reference: no joining.
+    join_silhouettes: bool = True
+    #: A cluster is a silhouette when its box is at most this wide for its height (width / height).
+    silhouette_max_aspect: float = Field(0.2, gt=0.0, le=1.0)
+    #: Silhouettes join when their mean TTCs differ by at most this fraction of the nearer one's.
+    silhouette_ttc_tolerance: float = Field(0.35, ge=0.0, le=10.0)
+    #: ... and their heights overlap by at least this fraction of the shorter one's.
+    silhouette_min_y_overlap: float = Field(0.5, ge=0.0, le=1.0)
+    #: ... and the horizontal gap between them is at most this, px.
+    silhouette_max_gap_px: float = Field(120.0, ge=0.0, le=1000.0)
+
+
 class DecisionSettings(Section):
     #: The priority obstacle's box is widened by this fraction of its width on each side. Reference: 1.0 (x only).
     box_margin: float = Field(0.5, ge=0.0, le=10.0)
@@ -175,4 +190,5 @@ class PipelineSettings(Section):
     foe: FoeSettings = FoeSettings()
     ttc: TtcSettings = TtcSettings()
     clustering: ClusteringSettings = ClusteringSettings()
+    obstacles: ObstacleSettings = ObstacleSettings()
     decision: DecisionSettings = DecisionSettings()
