@@ -14,8 +14,9 @@ from faithpilot.sim.settings import ImuSimSettings, VehicleSettings
 from faithpilot.sim.vehicle import GRAVITY_MPS2, Vehicle, VehicleInit
 
 
-def _outcome(i, kind, verdict, avoid):
-    return TrialOutcome(i, kind, False, verdict, avoid, 1.0, 0.0, 1.5, 0.0, 3.0, 10.0, "end", 2.0 if avoid else math.nan, "")
+def _outcome(i, kind, verdict, avoid, avoid_distance_m=2.0):
+    return TrialOutcome(i, kind, False, verdict, avoid, 1.0, 0.0, 1.5, 0.0, 3.0, 10.0, "end",
+                        avoid_distance_m if avoid else math.nan, "")
 
 
 def test_campaign_rates_count_courses_and_passes_separately():
@@ -26,12 +27,16 @@ def test_campaign_rates_count_courses_and_passes_separately():
         _outcome(3, "collision", "avoided", True),
         _outcome(4, "near_pass", "no decision", False),
         _outcome(5, "near_pass", "avoided", True),
+        _outcome(6, "near_pass", "avoided", True, avoid_distance_m=-0.2),
+        _outcome(7, "near_pass", "no decision", False),
     ]
     r = rates(outcomes)
-    assert (r.collision_courses, r.avoided, r.collided, r.near_passes, r.false_alarms) == (4, 2, 2, 2, 1)
+    assert (r.collision_courses, r.avoided, r.collided, r.near_passes, r.false_alarms) == (4, 2, 2, 4, 2)
+    assert r.false_alarms_past_pole == 1
     assert r.success_rate == 0.5 and r.false_alarm_rate == 0.5
     text = "\n".join(report_lines(outcomes, "unit"))
-    assert "2/4 = 50.0 %" in text and "1/2 = 50.0 %" in text and "20/25 = 80 %" in text
+    assert "avoided): 2/4 = 50.0 %" in text and "avoidance): 2/4 = 50.0 %" in text and "20/25 = 80 %" in text
+    assert "1 of them started after the pole was passed" in text
 
 
 def _hover_states(roll_us=1500):

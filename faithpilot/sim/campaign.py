@@ -122,6 +122,9 @@ class CampaignRates:
     collided: int
     near_passes: int
     false_alarms: int
+    #: False alarms whose avoidance started only once the vehicle had passed the pole (along the course): something
+    #: else ahead (the arena's far wall) triggered them; still counted in false_alarms.
+    false_alarms_past_pole: int
 
     @property
     def success_rate(self) -> float:
@@ -141,6 +144,7 @@ def rates(outcomes: list[TrialOutcome]) -> CampaignRates:
         collided=sum(o.verdict == "collided" for o in outcomes),
         near_passes=len(passes),
         false_alarms=sum(o.avoid_started for o in passes),
+        false_alarms_past_pole=sum(o.avoid_started and o.first_avoid_distance_m < 0.0 for o in passes),
     )
 
 
@@ -154,7 +158,8 @@ def report_lines(outcomes: list[TrialOutcome], label: str) -> list[str]:
         f"  success (collision courses avoided): {r.avoided}/{r.collision_courses} = {100 * r.success_rate:.1f} %"
         f"   [paper: {PAPER_SUCCESS[0]}/{PAPER_SUCCESS[1]} = {100 * paper:.0f} %; goal >= {100 * GOAL_SUCCESS:.0f} %]",
         f"  false alarms (near passes with an avoidance): {r.false_alarms}/{r.near_passes} = "
-        f"{100 * r.false_alarm_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
+        f"{100 * r.false_alarm_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]; "
+        f"{r.false_alarms_past_pole} of them started after the pole was passed",
         f"  collisions (any trial): {r.collided}",
         f"  first avoidance, distance left to the pole: median {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'collision')} m "
         f"on collision courses, {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'near_pass')} m on near passes",
