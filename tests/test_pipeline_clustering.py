@@ -109,8 +109,9 @@ def test_obstacles_boxes_and_mean_ttc_exact():
     assert obs.dtype == OBSTACLE_DTYPE
     # Priority first: label 7 has mean TTC 1.5 s (its NaN member shapes the box but not the mean).
     assert obs["label"].tolist() == [7, 4]
-    assert obs[0].tolist() == (7, 100.0, 110.0, 10.0, 60.0, 1.5, 3)
-    assert obs[1].tolist() == (4, 10.0, 20.0, 30.0, 40.0, 4.0, 3)
+    assert obs[0].tolist()[:7] == (7, 100.0, 110.0, 10.0, 60.0, 1.5, 3)
+    assert obs[1].tolist()[:7] == (4, 10.0, 20.0, 30.0, 40.0, 4.0, 3)
+    assert np.isnan(obs["foe_x_px"]).all()  # only a joined silhouette pair has an FOE of its own
 
 
 def test_obstacles_on_planted_clusters_match_their_members():

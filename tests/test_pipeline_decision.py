@@ -19,7 +19,7 @@ def foe(x=120.0, y=90.0, n=500, low=False, bounded=True):
 
 
 def ob(label, x0, x1, y0, y1, ttc, size=50):
-    return (label, x0, x1, y0, y1, ttc, size)
+    return (label, x0, x1, y0, y1, ttc, size, np.nan)
 
 
 def obstacles(*rows):
@@ -125,7 +125,7 @@ _num = st.floats(allow_nan=True, allow_infinity=True)
 
 @hsettings(max_examples=200, deadline=None)
 @given(
-    rows=st.lists(st.tuples(st.integers(0, 5), _num, _num, _num, _num, _num, st.integers(0, 100)), max_size=5),
+    rows=st.lists(st.tuples(st.integers(0, 5), _num, _num, _num, _num, _num, st.integers(0, 100), _num), max_size=5),
     fx=_num,
     fy=_num,
     n=st.integers(0, 3),
@@ -137,7 +137,10 @@ def test_property_decide_never_raises(rows, fx, fy, n, start):
     state = DecisionState(consecutive=start)
     d = decide(foe(fx, fy, n=n), obs, state, SETTINGS)
     assert d.roll_direction in (-1, 0, 1) and d.reason
-    assert d.collision == (state.consecutive >= SETTINGS.consecutive_batches)
+    if obs.size and np.isfinite(obs[0]["foe_x_px"]):  # a silhouette pair: judged by its own FOE
+        assert state.consecutive == 0 and d.collision == (len(state.pair_hits) >= SETTINGS.consecutive_batches)
+    else:
+        assert d.collision == (state.consecutive >= SETTINGS.consecutive_batches)
     assert not d.collision or d.roll_direction == 0 or obs.size >= 2
 
 

@@ -1,81 +1,153 @@
-"""Joining the silhouettes of a plain pole into one obstacle, and what it changes in the decision."""
+"""The silhouettes of a plain pole: joined into one obstacle, its FOE and TTC from the flow magnitudes of its two
+edges, and the decision it feeds; against the analytic flow of a translating camera."""
 
 import numpy as np
 import pytest
 
 from faithpilot.pipeline.decision import DecisionState, decide
 from faithpilot.pipeline.foe import FoeResult
-from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, join_silhouettes
+from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles, join_silhouettes, pair_expansion
 from faithpilot.pipeline.settings import DecisionSettings, ObstacleSettings
+from faithpilot.types import make_flow
 
 JOIN = ObstacleSettings()
+FX_PX, CX_PX = 213.0, 124.0
 
 
-def obstacles(*rows):
-    """(label, x_min, x_max, y_min, y_max, mean TTC s, size) rows, in priority order."""
-    return np.array(list(rows), dtype=OBSTACLE_DTYPE)
+def pole_edges(foe_x_px, ttc_s, depth_m, left_m, right_m, rows=range(20, 160, 2), label_base=0):
+    """Normal flow on the two vertical silhouettes of a plain pole at depth_m spanning [left_m, right_m] (optical x):
+    under translation u = (x - x_foe) / TTC and v = 0 on a vertical edge. Returns (flow, labels) with one label per
+    edge, as DBSCAN leaves them."""
+    xs, us, labels = [], [], []
+    for k, x_m in enumerate((left_m, right_m)):
+        x_px = CX_PX + FX_PX * x_m / depth_m
+        for _ in rows:
+            xs.append(x_px)
+            us.append((x_px - foe_x_px) / ttc_s)
+            labels.append(label_base + k)
+    ys = [float(y) for _ in (0, 1) for y in rows]
+    return make_flow(x=xs, y=ys, u=us, v=[0.0] * len(xs)), np.array(labels)
 
 
-# A plain 0.5 m pole 1.5 m ahead, straddling the course: only its two silhouettes show flow (106..110 px and
-# 134..138 px), both at TTC ~1 s; a wide textured wall patch far behind.
-LEFT_EDGE = (0, 106, 110, 10, 170, 1.00, 100)
-RIGHT_EDGE = (1, 134, 138, 15, 172, 1.10, 300)
-WALL = (2, 0, 90, 0, 179, 6.0, 500)
+def obstacles_of(flow, labels, ttc_per_vector):
+    return detect_obstacles(flow, ttc_per_vector, labels)
 
 
-def test_the_two_silhouettes_of_a_pole_join_into_one_box():
-    joined = join_silhouettes(obstacles(LEFT_EDGE, RIGHT_EDGE, WALL), JOIN)
-    assert joined.size == 2
-    pole, wall = joined
-    assert pole.tolist()[:5] == (0, 106.0, 138.0, 10.0, 172.0)
-    assert pole["size"] == 400
-    assert pole["mean_ttc_s"] == pytest.approx((1.0 * 100 + 1.1 * 300) / 400)
-    assert wall.tolist() == WALL
+def same(a, b):
+    return a.dtype == b.dtype and a.shape == b.shape and all(
+        np.array_equal(a[name], b[name], equal_nan=a.dtype[name].kind == "f") for name in a.dtype.names)
+
+
+@pytest.mark.parametrize("foe_x_px", [124.0, 90.0, 175.0])  # between the edges; left of both; right of both
+def test_pair_expansion_recovers_the_foe_and_ttc_of_two_edges_at_one_depth(foe_x_px):
+    ttc_s = 1.3
+    left_px, right_px = 110.0, 160.0
+    got = pair_expansion((left_px, (left_px - foe_x_px) / ttc_s), (right_px, (right_px - foe_x_px) / ttc_s))
+    assert got == pytest.approx((foe_x_px, ttc_s))
+
+
+def test_pair_expansion_refuses_a_contracting_or_degenerate_pair():
+    assert pair_expansion((110.0, 10.0), (160.0, -10.0)) is None  # edges closing in: moving away from the pole
+    assert pair_expansion((110.0, 10.0), (160.0, 10.0)) is None  # no expansion: a translating pattern
+    assert pair_expansion((110.0, 10.0), (110.0, 30.0)) is None  # one x: no baseline
+
+
+def test_a_pole_passed_just_outside_is_joined_with_its_true_foe_and_ttc():
+    # A 0.5 m pole 2 m ahead whose left edge is 0.1 m right of the course: both edges move right, so FAITH's
+    # half-planes leave the FOE unbounded to the left; the per-vector TTCs (from a wrong FOE) disagree.
+    foe_x_px, ttc_s = CX_PX, 1.3
+    flow, labels = pole_edges(foe_x_px, ttc_s, 2.0, 0.1, 0.6)
+    wrong_ttc = np.where(labels == 0, 4.0, 1.0)
+    joined = join_silhouettes(obstacles_of(flow, labels, wrong_ttc), flow, labels, JOIN)
+    assert joined.size == 1
+    pole = joined[0]
+    assert pole["x_min_px"] == pytest.approx(CX_PX + FX_PX * 0.1 / 2.0, abs=1e-3)
+    assert pole["x_max_px"] == pytest.approx(CX_PX + FX_PX * 0.6 / 2.0, abs=1e-3)
+    assert pole["foe_x_px"] == pytest.approx(foe_x_px, abs=1e-3)
+    assert pole["mean_ttc_s"] == pytest.approx(ttc_s, rel=1e-4)
+    assert pole["size"] == labels.size
+
+
+def _two_silhouettes(**change):
+    left = dict(label=0, x_min_px=106, x_max_px=110, y_min_px=10, y_max_px=170)
+    right = dict(label=1, x_min_px=134, x_max_px=138, y_min_px=15, y_max_px=172)
+    right.update(change)
+    return left, right
 
 
 @pytest.mark.parametrize(
-    "other, why",
+    "change, why",
     [
-        ((1, 134, 138, 15, 172, 1.50, 300), "TTC 50 % apart: another object"),
-        ((1, 134, 138, 140, 300, 1.10, 300), "heights overlap by 30 px of the shorter's 160"),
-        ((1, 300, 304, 15, 172, 1.10, 300), "190 px apart"),
-        ((1, 134, 200, 15, 172, 1.10, 300), "66 px wide: a textured surface, not a silhouette"),
-        ((1, 134, 138, 175, 179, 1.10, 300), "no height in common"),
+        (dict(y_min_px=140, y_max_px=300), "heights overlap by 30 px of the shorter's 160"),
+        (dict(x_min_px=300, x_max_px=304), "190 px apart"),
+        (dict(x_max_px=200), "66 px wide: a textured surface, not a silhouette"),
+        (dict(y_min_px=175, y_max_px=179), "no height in common"),
     ],
 )
-def test_silhouettes_that_do_not_belong_together_stay_apart(other, why):
-    joined = join_silhouettes(obstacles(LEFT_EDGE, other), JOIN)
+def test_edges_that_are_not_one_poles_silhouettes_stay_apart(change, why):
+    boxes = _two_silhouettes(**change)
+    xs, ys, us, labels = [], [], [], []
+    for box, u in zip(boxes, (-10.0, 12.0)):  # an expansion: the pair fit alone would accept it
+        for y in np.linspace(box["y_min_px"], box["y_max_px"], 20):
+            for x in (box["x_min_px"], box["x_max_px"]):
+                xs.append(x), ys.append(y), us.append(u), labels.append(box["label"])
+    flow, labels = make_flow(x=xs, y=ys, u=us, v=[0.0] * len(xs)), np.array(labels)
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    joined = join_silhouettes(obs, flow, labels, JOIN)
     assert joined.size == 2, why
-    assert sorted(joined.tolist()) == sorted(obstacles(LEFT_EDGE, other).tolist())
+    assert np.isnan(joined["foe_x_px"]).all()
 
 
-def test_joining_can_be_switched_off_and_keeps_odd_input_alone():
-    off = ObstacleSettings(join_silhouettes=False)
-    both = obstacles(LEFT_EDGE, RIGHT_EDGE)
-    assert join_silhouettes(both, off).tolist() == both.tolist()
-    assert join_silhouettes(obstacles(LEFT_EDGE), JOIN).tolist() == obstacles(LEFT_EDGE).tolist()
-    assert join_silhouettes(obstacles(), JOIN).size == 0
-    nan_ttc = (1, 134, 138, 15, 172, float("nan"), 300)
-    assert join_silhouettes(obstacles(LEFT_EDGE, nan_ttc), JOIN).size == 2
+def test_joining_needs_vertical_edges_and_can_be_switched_off():
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, -0.2, 0.3)
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    assert same(join_silhouettes(obs, flow, labels, ObstacleSettings(join_silhouettes=False)), obs)
+    slanted = flow.copy()
+    slanted["v"] = slanted["u"]  # |u| = |v|: not the normal flow of a vertical edge
+    assert join_silhouettes(obs, slanted, labels, JOIN).size == 2
+    assert same(join_silhouettes(obs[:1], flow, labels, JOIN), obs[:1])
+    assert join_silhouettes(np.zeros(0, dtype=OBSTACLE_DTYPE), flow, labels, JOIN).size == 0
 
 
-def test_joined_obstacles_are_sorted_by_their_new_mean_ttc():
-    # The far pole's edges (TTC 2.0 and 2.2) join to 2.1 s; a lone near edge at 2.05 s then comes first.
-    far_left, far_right = (0, 20, 24, 10, 170, 2.0, 100), (1, 60, 64, 10, 170, 2.2, 100)
-    near = (2, 200, 204, 10, 170, 2.05, 100)
-    joined = join_silhouettes(obstacles(far_left, near, far_right), JOIN.model_copy(update={"silhouette_ttc_tolerance": 0.2}))
-    assert joined["label"].tolist() == [2, 0]
-    assert joined[1]["mean_ttc_s"] == pytest.approx(2.1)
+def _region_foe(x_range_px):
+    """FAITH's answer for two vertical edges: a feasible region open upward (they say nothing of y)."""
+    x0, x1 = x_range_px
+    return FoeResult(0.5 * (x0 + x1), 60.0, score=1.0, bounded=False, side="up", method="faith",
+                     low_confidence=False, n_vectors=280, region_px=(x0, x1, 0.0, 120.0))
 
 
-def test_a_course_between_the_silhouettes_collides_only_once_they_are_joined():
-    # The FOE straddled by the silhouettes: FAITH's feasible region is their gap, open towards the top (vertical
-    # edges say nothing of y). It lies in neither thin box, but in the pole's joined box.
-    foe = FoeResult(126.0, 60.0, score=1.0, bounded=False, side="up", method="faith", low_confidence=False,
-                    n_vectors=400, region_px=(110.0, 134.0, 0.0, 120.0))
-    settings = DecisionSettings(consecutive_batches=1)
-    split = obstacles(LEFT_EDGE, RIGHT_EDGE, WALL)
-    assert not decide(foe, split, DecisionState(), settings).collision
-    d = decide(foe, join_silhouettes(split, JOIN), DecisionState(), settings)
-    assert d.collision, d.reason
-    assert d.roll_direction == +1  # the FOE is 4 px right of the joined box's centre (122 px): pass it on the right
+def _fly(foe_for_batch, flow, labels, batches, settings=DecisionSettings()):
+    state = DecisionState()
+    obs = join_silhouettes(obstacles_of(flow, labels, np.ones(labels.size)), flow, labels, JOIN)
+    return [decide(foe_for_batch(k), obs if k in batches else obs[:0], state, settings) for k in range(12)]
+
+
+def test_a_course_just_outside_a_plain_pole_collides_on_its_silhouettes_and_rolls_away():
+    # FOE 0.1 m left of the pole's left edge at 2 m: FAITH can only say "left of the left edge" (unbounded), which
+    # no box holds; the pair locates the FOE inside the widened box. The pair shows in batches 0, 4 and 7 only.
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, 0.1, 0.6)
+    left_edge_px = CX_PX + FX_PX * 0.1 / 2.0
+    decisions = _fly(lambda k: _region_foe((0.0, left_edge_px)), flow, labels, batches={0, 4, 7})
+    assert [d.collision for d in decisions].index(True) == 7, [d.reason for d in decisions]
+    assert decisions[7].roll_direction == -1  # the FOE is left of the pole: pass it on the left
+    assert "silhouette-pair" in decisions[7].reason
+    # Spread wider than silhouette_window_batches (15): never three within the window.
+    wide = _fly(lambda k: _region_foe((0.0, left_edge_px)), flow, labels, batches={0, 4, 7},
+                settings=DecisionSettings(silhouette_window_batches=7))
+    assert not any(d.collision for d in wide)
+
+
+def test_a_pair_whose_foe_faith_excludes_is_no_evidence():
+    # The same edges, but FAITH's region lies 60 px right of where the pair puts the FOE: two edges at different
+    # depths taken for one pole. No collision, though the pair shows in every batch.
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, 0.1, 0.6)
+    decisions = _fly(lambda k: _region_foe((CX_PX + 60.0, CX_PX + 90.0)), flow, labels, batches=set(range(12)))
+    assert not any(d.collision for d in decisions), decisions[-1].reason
+
+
+def test_a_near_pass_beside_a_plain_pole_does_not_collide():
+    # Course 1.2 m left of the pole's left edge at 2 m: the pair places the FOE ~130 px left of the box.
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, 1.2, 1.7)
+    decisions = _fly(lambda k: _region_foe((0.0, 200.0)), flow, labels, batches=set(range(12)))
+    assert not any(d.collision for d in decisions), decisions[-1].reason
+

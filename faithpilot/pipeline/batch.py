@@ -123,7 +123,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
     clock.lap("ttc")
     labels = cluster(flow_derotated, ttc_s, cfg.clustering, camera.width_px, camera.height_px)
     clock.lap("clustering")
-    obstacles = join_silhouettes(detect_obstacles(flow_derotated, ttc_s, labels), cfg.obstacles)
+    obstacles = join_silhouettes(detect_obstacles(flow_derotated, ttc_s, labels), flow_derotated, labels, cfg.obstacles)
     clock.lap("obstacles")
     was_colliding = state.decision.consecutive >= cfg.decision.consecutive_batches
     decision = decide(foe, obstacles, state.decision, cfg.decision)

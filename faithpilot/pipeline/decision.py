@@ -16,12 +16,17 @@ On recorded straight flights of campaign trials (faithpilot.sim), counting every
 false alarm: FAITH comes back unbounded on about two thirds of a textured-pole flight's batches, and the fallback's
 answer jumps by 50-100 px between batches.
 
+A silhouette pair (pipeline.obstacles.join_silhouettes: the two edges of a plain pole, with their own FOE x and TTC
+from the flow magnitudes) as the priority obstacle is judged by its own FOE instead: inside its widened x range,
+inside FAITH's feasible x range (within silhouette_region_tolerance_px), TTC under the threshold, in
+consecutive_batches of the last silhouette_window_batches batches; the roll is then by the pair's FOE side.
+
 Roll (roll_rule "foe_side", the default): away from the priority obstacle, towards the side of its box centre on
 which the FOE lies (the course passes the obstacle on that side, so the shortest way out; +1 = larger image x =
 right); roll_rule "ttc" (the reference's): towards the obstacle with the highest mean TTC, by the sign of the
 difference of the box centres' x. On recorded collision courses "foe_side" chose the right side in 172 of 174 hit
-batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over the current run of consecutive hits (a tie
-goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
+batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over the current run of consecutive hits
+(a tie goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
 side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh
 every batch follows single-batch noise instead. The state machine commits to the side when it enters AVOID.
 """
@@ -29,7 +34,7 @@ every batch follows single-batch noise instead. The state machine commits to the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -46,6 +51,10 @@ class DecisionState:
     consecutive: int = 0
     #: Sum of the roll choices (+1 / -1 / 0) of those batches.
     roll_votes: int = 0
+    #: Batches decided so far.
+    batches: int = 0
+    #: Batch numbers of the recent silhouette-pair hits (within silhouette_window_batches).
+    pair_hits: list[int] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -108,7 +117,56 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
 
 
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
-    """One batch's decision; updates `state` (the consecutive-hit count and the roll votes)."""
+    """One batch's decision; updates `state` (the consecutive-hit count, the roll votes, the pair hits)."""
+    state.batches += 1
+    if obstacles is not None and obstacles.size and math.isfinite(float(obstacles[0]["foe_x_px"])):
+        # A silhouette pair locates its own FOE from its flow magnitudes: better evidence than FAITH's region, which
+        # the pair's wide joined box would hold on near passes too.
+        state.consecutive = state.roll_votes = 0
+        by_pair = _decide_by_silhouette_pair(foe, obstacles, state, settings)
+        return by_pair if by_pair is not None else Decision(False, 0, _pair_text(obstacles[0], state, settings), obstacles[0])
+    state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
+    return _decide_by_foe(foe, obstacles, state, settings)
+
+
+def _pair_text(pair: np.void, state: DecisionState, settings: DecisionSettings) -> str:
+    return (f"silhouette pair {int(pair['label'])} ({_box_text(pair)}, FOE x {float(pair['foe_x_px']):.0f} px, TTC "
+            f"{float(pair['mean_ttc_s']):.2f} s): {len(state.pair_hits)} hit(s) in the last "
+            f"{settings.silhouette_window_batches} batches, {settings.consecutive_batches} needed")
+
+
+def _decide_by_silhouette_pair(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
+                               settings: DecisionSettings) -> Decision | None:
+    """A collision when the priority obstacle, a silhouette pair, has its own FOE x in its widened box, with its
+    TTC under the threshold, in consecutive_batches of the last silhouette_window_batches batches; else None.
+
+    A window, not a run: the pair exists only in the batches where both silhouettes form a cluster, and the slow
+    edge nearest the course often does not. The pair's FOE must also lie in the x range of FAITH's feasible region
+    (within silhouette_region_tolerance_px) when there is one: the flow directions of the whole image constrain it
+    too, and two edges at different depths taken for one pole give an FOE they exclude.
+    """
+    state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
+    pair = obstacles[0]
+    foe_x_px, ttc_s = float(pair["foe_x_px"]), float(pair["mean_ttc_s"])
+    if not ttc_s < settings.ttc_threshold_s:
+        return None
+    if foe is not None and foe.region_px is not None:
+        tolerance_px = settings.silhouette_region_tolerance_px
+        if not foe.region_px[0] - tolerance_px <= foe_x_px <= foe.region_px[1] + tolerance_px:
+            return None
+    margin_px = settings.box_margin * (float(pair["x_max_px"]) - float(pair["x_min_px"]))
+    if not float(pair["x_min_px"]) - margin_px <= foe_x_px <= float(pair["x_max_px"]) + margin_px:
+        return None
+    state.pair_hits.append(state.batches)
+    hits = f"{len(state.pair_hits)} silhouette-pair hit(s) in the last {settings.silhouette_window_batches} batches"
+    if len(state.pair_hits) < settings.consecutive_batches:
+        return None
+    roll, why = roll_from_foe_side(foe_x_px, pair)
+    return Decision(True, roll, f"collision ({hits}), {why}: the silhouettes' FOE x {foe_x_px:.0f} px is inside "
+                                f"the widened box of pole {int(pair['label'])} ({_box_text(pair)}, TTC {ttc_s:.2f} s)", pair)
+
+
+def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
         state.consecutive = 0

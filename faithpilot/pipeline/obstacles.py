@@ -16,6 +16,9 @@ OBSTACLE_DTYPE = np.dtype(
         ("y_max_px", np.float64),
         ("mean_ttc_s", np.float64),
         ("size", np.int64),
+        #: The FOE's x located by the flow magnitudes of a plain obstacle's two silhouettes (join_silhouettes), px;
+        #: NaN for every other obstacle.
+        ("foe_x_px", np.float64),
     ]
 )
 
@@ -54,6 +57,7 @@ def detect_obstacles(flow: np.ndarray, ttc_s: np.ndarray, labels: np.ndarray) ->
     out["y_max_px"] = np.maximum.reduceat(y, starts)
     out["size"] = np.diff(np.r_[starts, lab.size])
     out["mean_ttc_s"] = np.where(n_finite > 0, ttc_sum / np.maximum(n_finite, 1), np.nan)
+    out["foe_x_px"] = np.nan
     # argsort puts NaN last.
     return out[np.argsort(out["mean_ttc_s"], kind="stable")]
 
@@ -64,49 +68,78 @@ def _is_silhouette(ob: np.void, max_aspect: float) -> bool:
     return height > 0.0 and width <= max_aspect * height
 
 
-def join_silhouettes(obstacles: np.ndarray, settings: ObstacleSettings) -> np.ndarray:
-    """Join the silhouettes of one plain upright obstacle into one obstacle, priority order kept.
+def _edge_motion(flow: np.ndarray, labels: np.ndarray, label: int, min_vectors: int) -> tuple[float, float] | None:
+    """(mean x px, median horizontal flow px/s) of a cluster's vectors on vertical edges, or None if too few."""
+    u = flow["u"].astype(np.float64)
+    on_vertical_edge = (labels == label) & (np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64)))
+    if np.count_nonzero(on_vertical_edge) < min_vectors:
+        return None
+    return float(flow["x"][on_vertical_edge].astype(np.float64).mean()), float(np.median(u[on_vertical_edge]))
 
-    A silhouette is a thin, upright box. Taken in priority order, each silhouette not yet joined takes every later
-    one whose mean TTC is within silhouette_ttc_tolerance of its own, whose height overlaps the joined box's by
-    silhouette_min_y_overlap of the shorter, and whose horizontal gap to it is at most silhouette_max_gap_px. The
-    joined obstacle keeps the first one's label, spans the union of the boxes, and its mean TTC is the members'
-    mean weighted by their sizes. Wide clusters (a textured surface) are never joined.
+
+def pair_expansion(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float] | None:
+    """(FOE x px, TTC s) of two vertical edges at one depth from their (x px, horizontal flow px/s); None if the
+    pair is not expanding.
+
+    Under translation the flow of a point at depth Z is u = (x - x_foe) / TTC: two edges at the same depth (the
+    two silhouettes of one pole) give a line through both, whose slope is 1/TTC and whose root is the FOE's x.
+    Direction alone (FAITH's half-planes) cannot place an FOE that lies outside both edges: it only says which side.
+    """
+    (x1, u1), (x2, u2) = sorted((a, b))
+    if x2 - x1 <= 0.0:
+        return None
+    rate_per_s = (u2 - u1) / (x2 - x1)
+    if not rate_per_s > 0.0:
+        return None
+    return x1 - u1 / rate_per_s, 1.0 / rate_per_s
+
+
+def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray, settings: ObstacleSettings) -> np.ndarray:
+    """Join the two silhouettes of each plain upright obstacle into one obstacle; priority order kept.
+
+    A silhouette is a thin, upright box. Taken in priority order, each silhouette not yet joined pairs with the first
+    later one whose height overlaps its own by silhouette_min_y_overlap of the shorter, whose horizontal gap to it
+    is at most silhouette_max_gap_px, and whose edge motion with its own is an expansion (pair_expansion). The pair
+    spans the union of the boxes; its mean_ttc_s is the pair's TTC and foe_x_px the pair's FOE x, both from the flow
+    magnitudes (the per-vector TTCs assume FAITH's FOE, which the two edges alone may not bound). Wide clusters (a
+    textured surface) are never joined. obstacles is detect_obstacles(flow, ..., labels).
     """
     if not settings.join_silhouettes or obstacles.size < 2:
         return obstacles
-    thin = [np.isfinite(ob["mean_ttc_s"]) and _is_silhouette(ob, settings.silhouette_max_aspect) for ob in obstacles]
+    motion = [
+        _edge_motion(flow, labels, int(ob["label"]), settings.silhouette_min_vectors)
+        if _is_silhouette(ob, settings.silhouette_max_aspect) else None
+        for ob in obstacles
+    ]
     taken = np.zeros(obstacles.size, dtype=bool)
     out = []
     for i, seed in enumerate(obstacles):
         if taken[i]:
             continue
         joined = seed.copy()
-        if thin[i]:
-            ttc_sum = float(seed["mean_ttc_s"]) * int(seed["size"])
-            for j in range(i + 1, obstacles.size):
-                other = obstacles[j]
-                if taken[j] or not thin[j] or not _joins(joined, seed, other, settings):
-                    continue
-                taken[j] = True
-                for key, pick in (("x_min_px", min), ("y_min_px", min), ("x_max_px", max), ("y_max_px", max)):
-                    joined[key] = pick(joined[key], other[key])
-                joined["size"] += other["size"]
-                ttc_sum += float(other["mean_ttc_s"]) * int(other["size"])
-            joined["mean_ttc_s"] = ttc_sum / int(joined["size"])
+        for j in range(i + 1, obstacles.size) if motion[i] is not None else ():
+            other = obstacles[j]
+            if taken[j] or motion[j] is None or not _side_by_side(seed, other, settings):
+                continue
+            expansion = pair_expansion(motion[i], motion[j])
+            if expansion is None:
+                continue
+            taken[j] = True
+            for key, pick in (("x_min_px", min), ("y_min_px", min), ("x_max_px", max), ("y_max_px", max)):
+                joined[key] = pick(joined[key], other[key])
+            joined["size"] += other["size"]
+            joined["foe_x_px"], joined["mean_ttc_s"] = expansion
+            break
         out.append(joined)
     result = np.array(out, dtype=OBSTACLE_DTYPE)
     return result[np.argsort(result["mean_ttc_s"], kind="stable")]
 
 
-def _joins(box: np.void, seed: np.void, other: np.void, settings: ObstacleSettings) -> bool:
-    """Whether `other` is another silhouette of the obstacle whose first silhouette is `seed`, now spanning `box`."""
-    seed_ttc_s, other_ttc_s = float(seed["mean_ttc_s"]), float(other["mean_ttc_s"])
-    if abs(other_ttc_s - seed_ttc_s) > settings.silhouette_ttc_tolerance * min(seed_ttc_s, other_ttc_s):
-        return False
-    overlap_px = min(box["y_max_px"], other["y_max_px"]) - max(box["y_min_px"], other["y_min_px"])
-    shorter_px = min(box["y_max_px"] - box["y_min_px"], other["y_max_px"] - other["y_min_px"])
+def _side_by_side(a: np.void, b: np.void, settings: ObstacleSettings) -> bool:
+    """Whether two silhouettes overlap in height and stand close enough to be one obstacle's two sides."""
+    overlap_px = min(a["y_max_px"], b["y_max_px"]) - max(a["y_min_px"], b["y_min_px"])
+    shorter_px = min(a["y_max_px"] - a["y_min_px"], b["y_max_px"] - b["y_min_px"])
     if overlap_px < settings.silhouette_min_y_overlap * shorter_px:
         return False
-    gap_px = max(other["x_min_px"] - box["x_max_px"], box["x_min_px"] - other["x_max_px"])
+    gap_px = max(b["x_min_px"] - a["x_max_px"], a["x_min_px"] - b["x_max_px"])
     return gap_px <= settings.silhouette_max_gap_px

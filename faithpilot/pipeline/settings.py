@@ -151,18 +151,20 @@ class ClusteringSettings(Section):
 
 
 class ObstacleSettings(Section):
-    #: Join the thin clusters of one plain upright obstacle into one box (pipeline.obstacles.join_silhouettes). A pole
-    #: with no texture shows events only at its two silhouettes, which DBSCAN keeps apart, and neither silhouette's
-    #: box holds the FOE between them. Reference: no joining.
+    #: Join the two silhouettes of a plain upright obstacle into one box, with the FOE x and TTC of their flow
+    #: magnitudes (pipeline.obstacles.join_silhouettes). A pole with no texture shows events only at its two
+    #: silhouettes, which DBSCAN keeps apart; neither box holds the FOE between them, and when the course passes just
+    #: outside the pole both edges move the same way, so their half-planes leave the FOE unbounded. Reference: none.
     join_silhouettes: bool = True
     #: A cluster is a silhouette when its box is at most this wide for its height (width / height).
     silhouette_max_aspect: float = Field(0.2, gt=0.0, le=1.0)
-    #: Silhouettes join when their mean TTCs differ by at most this fraction of the nearer one's.
-    silhouette_ttc_tolerance: float = Field(0.35, ge=0.0, le=10.0)
-    #: ... and their heights overlap by at least this fraction of the shorter one's.
+    #: Silhouettes join when their heights overlap by at least this fraction of the shorter one's ...
     silhouette_min_y_overlap: float = Field(0.5, ge=0.0, le=1.0)
-    #: ... and the horizontal gap between them is at most this, px.
+    #: ... the horizontal gap between them is at most this, px ...
     silhouette_max_gap_px: float = Field(120.0, ge=0.0, le=1000.0)
+    #: ... each has at least this many vectors on a vertical edge (|u| > 2 |v|), and the two edges' motions are an
+    #: expansion (pipeline.obstacles.pair_expansion).
+    silhouette_min_vectors: int = Field(5, ge=1, le=10_000)
 
 
 class DecisionSettings(Section):
@@ -179,6 +181,11 @@ class DecisionSettings(Section):
     #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
     #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
     roll_rule: Literal["ttc", "foe_side"] = "foe_side"
+    #: A silhouette pair (pipeline.obstacles.join_silhouettes) collides on consecutive_batches hits of its own FOE
+    #: within this many batches (not in a row: the pair shows only in some batches).
+    silhouette_window_batches: int = Field(15, ge=1, le=1000)
+    #: A silhouette pair's FOE x must lie within this of the x range of FAITH's feasible region (when it has one), px.
+    silhouette_region_tolerance_px: float = Field(10.0, ge=0.0, le=1000.0)
 
 
 class PipelineSettings(Section):
