@@ -107,28 +107,39 @@ def compare(recording: Recording, replayed: ReplayResult) -> list[str]:
 
 
 # ----- datasets ----------------------------------------------------------------------------------------------------
+def _decoder_failure(exc: BaseException) -> bool:
+    """The `aedat` decoder reports a bad file as RuntimeError, or, for some corrupt headers, as a Rust panic
+    (pyo3's PanicException, a BaseException so that `except Exception` misses it)."""
+    return isinstance(exc, RuntimeError) or type(exc).__name__ == "PanicException"
+
+
 def read_aedat4(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """An AEDAT4 file -> (EVENT_DTYPE, IMU_DTYPE), times in µs; IMU converted from g and deg/s."""
+    """An AEDAT4 file -> (EVENT_DTYPE, IMU_DTYPE), times in µs; IMU converted from g and deg/s, axes kept in the
+    camera IMU's frame (as imu.csv of an ODA folder); ValueError naming the file when the decoder refuses it."""
     import aedat
 
-    decoder = aedat.Decoder(Path(path))
     events, imus = [], []
-    for packet in decoder:
-        if "events" in packet:
-            e = packet["events"]
-            out = np.empty(len(e), dtype=EVENT_DTYPE)
-            out["t_us"], out["x"], out["y"] = e["t"], e["x"], e["y"]
-            out["p"] = np.where(e["on"], 1, -1)
-            events.append(out)
-        elif "imus" in packet:
-            m = packet["imus"]
-            out = np.empty(len(m), dtype=IMU_DTYPE)
-            out["t_us"] = m["t"]
-            for axis in "xyz":
-                out[f"a{axis}_mps2"] = m[f"accelerometer_{axis}"] * G_MPS2
-                out[f"g{axis}_radps"] = np.radians(m[f"gyroscope_{axis}"])
-            out["temp_c"] = m["temperature"]
-            imus.append(out)
+    try:
+        for packet in aedat.Decoder(Path(path)):
+            if "events" in packet:
+                e = packet["events"]  # fields t (u8 µs), x, y (u2), on (bool, titled "p")
+                out = np.empty(len(e), dtype=EVENT_DTYPE)
+                out["t_us"], out["x"], out["y"] = e["t"], e["x"], e["y"]
+                out["p"] = np.where(e["on"], 1, -1)
+                events.append(out)
+            elif "imus" in packet:
+                m = packet["imus"]  # float32 fields in g, deg/s and °C; widen before scaling
+                out = np.empty(len(m), dtype=IMU_DTYPE)
+                out["t_us"] = m["t"]
+                for axis in "xyz":
+                    out[f"a{axis}_mps2"] = m[f"accelerometer_{axis}"].astype(np.float64) * G_MPS2
+                    out[f"g{axis}_radps"] = np.radians(m[f"gyroscope_{axis}"].astype(np.float64))
+                out["temp_c"] = m["temperature"]
+                imus.append(out)
+    except BaseException as exc:
+        if not _decoder_failure(exc):
+            raise
+        raise ValueError(f"{path}: not a readable AEDAT4 file ({exc})") from exc
     ev = np.concatenate(events) if events else np.zeros(0, EVENT_DTYPE)
     imu = np.concatenate(imus) if imus else np.zeros(0, IMU_DTYPE)
     return ev[np.argsort(ev["t_us"], kind="stable")], imu[np.argsort(imu["t_us"], kind="stable")]
