@@ -151,3 +151,16 @@ def test_a_near_pass_beside_a_plain_pole_does_not_collide():
     decisions = _fly(lambda k: _region_foe((0.0, 200.0)), flow, labels, batches=set(range(12)))
     assert not any(d.collision for d in decisions), decisions[-1].reason
 
+
+
+def test_a_pair_does_not_overrule_a_bounded_confident_faith_foe():
+    # Curtain stripes on a far wall pair up like a pole's silhouettes; where FAITH has bounded the FOE with
+    # confidence, it has located the course itself, and the pair adds nothing.
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, 0.1, 0.6)
+    left_edge_px = CX_PX + FX_PX * 0.1 / 2.0
+
+    def bounded(k):
+        return FoeResult(CX_PX, 80.0, score=0.95, bounded=True, side=None, method="faith", low_confidence=False,
+                         n_vectors=280, region_px=(0.0, left_edge_px, 0.0, 120.0))
+
+    assert not any(d.collision for d in _fly(bounded, flow, labels, batches=set(range(12))))

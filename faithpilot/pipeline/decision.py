@@ -19,7 +19,9 @@ answer jumps by 50-100 px between batches.
 A silhouette pair (pipeline.obstacles.join_silhouettes: the two edges of a plain pole, with their own FOE x and TTC
 from the flow magnitudes) as the priority obstacle is judged by its own FOE instead: inside its widened x range,
 inside FAITH's feasible x range (within silhouette_region_tolerance_px), TTC under the threshold, in
-consecutive_batches of the last silhouette_window_batches batches; the roll is then by the pair's FOE side.
+consecutive_batches of the last silhouette_window_batches batches; the roll is then by the pair's FOE side. Batches
+where FAITH bounded the FOE with confidence are no pair hits: FAITH has then located the course itself (on a textured
+arena, stripes of the curtains pair up like silhouettes: 3 of 40 near passes of a campaign had a false alarm so).
 
 Roll (roll_rule "foe_side", the default): away from the priority obstacle, towards the side of its box centre on
 which the FOE lies (the course passes the obstacle on that side, so the shortest way out; +1 = larger image x =
@@ -150,6 +152,8 @@ def _decide_by_silhouette_pair(foe: "FoeResult | None", obstacles: np.ndarray, s
     foe_x_px, ttc_s = float(pair["foe_x_px"]), float(pair["mean_ttc_s"])
     if not ttc_s < settings.ttc_threshold_s:
         return None
+    if foe is not None and foe.bounded and not foe.low_confidence:
+        return None  # FAITH has located the FOE itself, and put it elsewhere
     if foe is not None and foe.region_px is not None:
         tolerance_px = settings.silhouette_region_tolerance_px
         if not foe.region_px[0] - tolerance_px <= foe_x_px <= foe.region_px[1] + tolerance_px:
