@@ -1,5 +1,6 @@
 """Closed-loop flights in virtual time: the real FlightCore and pipeline fly the vehicle model through rendered
-events. A pole on the course must be avoided without contact; a pole well off the course must not trigger anything.
+events. A pole on the course must be avoided without contact; a pole well off the course must not trigger anything; a
+plain (low-texture) pole just beside the course is avoided on its two silhouettes.
 
 The flights are short (start 3.5 m from the pole, 2 s: without an avoidance the vehicle touches the pole after
 (3.5 - 0.25 - 0.25) m / 1.5 m/s = 2 s) and render as the campaigns do (2 x 2 rays per pixel: at one ray the pole's
@@ -97,3 +98,15 @@ def test_judge_and_clearance_geometry():
     assert judge(0.2, True, 0.5) == "collided"
     assert judge(0.3, True, 0.5) == "avoided"
     assert judge(0.3, False, 0.5) == "no decision"
+
+
+def test_plain_pole_just_right_of_the_course_is_avoided_on_its_silhouettes():
+    # The low-texture pole, its axis 0.35 m right of the course: the vehicle's half-width hits it, but the FOE lies
+    # 0.1 m outside the pole, where FAITH's half-planes (both silhouettes move right) leave it unbounded; the pair of
+    # silhouettes locates it. With join_silhouettes off this flight makes no decision before the 2 s are up.
+    r = fly_virtual(offset_scenario(CONFIG.sim.scenario, -0.35, seed=3, low_texture=True), CONFIG)
+    assert r.scenario.kind == "collision" and r.scenario.low_texture
+    avoid = [tr for tr in r.transitions if tr["target"] == "AVOID"]
+    assert avoid and "silhouette-pair" in avoid[0]["cause"], r.timeline_lines()
+    assert avoid[0]["cause"].startswith("roll left"), r.timeline_lines()  # away from the pole
+    assert r.verdict == "avoided" and r.min_distance_m > 0.5 * r.scenario.vehicle_width_m, r.timeline_lines()

@@ -117,15 +117,16 @@ def default_scenario(settings: ScenarioSettings, seed: int = 1) -> Scenario:
     )
 
 
-def offset_scenario(settings: ScenarioSettings, lateral_offset_m: float, seed: int = 1) -> Scenario:
+def offset_scenario(settings: ScenarioSettings, lateral_offset_m: float, seed: int = 1,
+                    low_texture: bool = False) -> Scenario:
     """The default flight with the pole moved sideways (a near pass when it clears the swept width)."""
-    pole_r = scene_poles(settings.scene)[0].radius_m
+    pole_r = scene_poles(settings.low_texture_scene if low_texture else settings.scene)[0].radius_m
     kind: Kind = "collision" if is_collision_course(lateral_offset_m, pole_r, settings.vehicle_width_m) else "near_pass"
     return _scenario(
         settings, kind=kind, heading_rad=0.0, distance_m=settings.start_distance_m, lateral_offset_m=lateral_offset_m,
         speed_mps=settings.cruise_speed_mps, texture_density=settings.texture_density,
-        noise_scale=settings.noise_scale, contrast_scale=1.0, seed=seed, low_texture=False,
-        label=f"offset {lateral_offset_m:+.2f} m",
+        noise_scale=settings.noise_scale, contrast_scale=1.0, seed=seed, low_texture=low_texture,
+        label=f"offset {lateral_offset_m:+.2f} m{', low texture' if low_texture else ''}",
     )
 
 
