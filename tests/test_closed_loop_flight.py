@@ -1,6 +1,6 @@
 """Closed-loop flights in virtual time: the real FlightCore and pipeline fly the vehicle model through rendered
-events. A pole on the course must be avoided without contact; a pole well off the course must not trigger anything; a
-plain (low-texture) pole just beside the course is avoided on its two silhouettes.
+events. A pole on the course must be avoided without contact; a pole well off the course must not trigger
+anything; a plain (low-texture) pole just beside the course is avoided on its two silhouettes.
 
 The flights are short (start 3.5 m from the pole, 2 s: without an avoidance the vehicle touches the pole after
 (3.5 - 0.25 - 0.25) m / 1.5 m/s = 2 s) and render as the campaigns do (2 x 2 rays per pixel: at one ray the pole's
