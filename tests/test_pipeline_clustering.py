@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
 from faithpilot.pipeline.clustering import cluster, core_labels_within_eps
-from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles
-from faithpilot.pipeline.settings import ClusteringSettings
+from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles, join_silhouettes
+from faithpilot.pipeline.settings import ClusteringSettings, ObstacleSettings
 from faithpilot.types import FLOW_DTYPE, make_flow
 
 W, H = 240, 180
@@ -142,7 +142,7 @@ _f = st.floats(allow_nan=True, allow_infinity=True, width=32)
     same=st.booleans(),
     min_samples=st.integers(2, 5),
 )
-def test_property_cluster_and_obstacles_never_raise(rows, same, min_samples):
+def test_property_cluster_obstacles_and_joins_never_raise(rows, same, min_samples):
     if same and rows:
         rows = rows[:1] * len(rows)
     flow = np.zeros(len(rows), dtype=FLOW_DTYPE)
@@ -154,9 +154,11 @@ def test_property_cluster_and_obstacles_never_raise(rows, same, min_samples):
     with np.errstate(over="ignore", invalid="ignore"):
         labels = cluster(flow, ttc, ClusteringSettings(min_samples=min_samples, max_points=50), W, H)
         obs = detect_obstacles(flow, ttc, labels)
+        joined = join_silhouettes(obs, flow, labels, ObstacleSettings(silhouette_min_vectors=1))
     assert labels.shape == flow.shape and (labels >= -1).all()
-    assert obs["size"].sum() == (labels >= 0).sum()
+    assert obs["size"].sum() == (labels >= 0).sum() == joined["size"].sum()
     assert (np.diff(obs["mean_ttc_s"][np.isfinite(obs["mean_ttc_s"])]) >= 0).all()
+    assert (np.diff(joined["mean_ttc_s"][np.isfinite(joined["mean_ttc_s"])]) >= 0).all()
 
 
 def _brute_core_labels(points, cores, labels, eps):
