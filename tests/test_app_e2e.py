@@ -81,13 +81,16 @@ def run(rig_factory, seconds, during=None):
 
 
 def test_pole_approach_cruise_avoid_recover_cruise(warm_pipeline):
-    events, imu = two_segment_approach(1_800_000, 3_600_000)
-    code, process, rig = run(lambda: TwinRig(CONFIG, events, imu), 3.3)
+    # Open loop the pipeline collides 0.54 s in; AVOID (1.5 s) and RECOVER (1 s) follow. 4 s of flight leave ~1 s
+    # for a late first collision when the machine is loaded (3.3 s left 0.26 s, and a fresh-clone CI run missed it).
+    events, imu = two_segment_approach(1_800_000, 4_300_000)
+    code, process, rig = run(lambda: TwinRig(CONFIG, events, imu), 4.0)
     assert code == 0
     path = [(t.source, t.target) for t in process.core.history]
     assert path[:4] == [(Mode.MANUAL, Mode.CRUISE), (Mode.CRUISE, Mode.AVOID), (Mode.AVOID, Mode.RECOVER),
                         (Mode.RECOVER, Mode.CRUISE)], [t.cause for t in process.core.history]
-    assert process.core.history[1].cause.startswith("roll right")  # the right half of the wall is farther
+    # The pole spans 0.3 m left to 0.1 m right of the course: the FOE lies right of its centre, the short way out.
+    assert process.core.history[1].cause.startswith("roll right")
     spans = roll_spans(rig)
     assert len(spans) == 1
     start_s, end_s, roll_us = spans[0]
