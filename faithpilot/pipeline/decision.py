@@ -76,14 +76,20 @@ def _centre_x_px(ob: np.void) -> float:
     return 0.5 * (float(ob["x_min_px"]) + float(ob["x_max_px"]))
 
 
+def _within_widened(value_px: float, lo_px: float, hi_px: float, box_margin: float) -> bool:
+    """Whether value lies in [lo, hi] widened by box_margin times its length on each side."""
+    pad_px = box_margin * (float(hi_px) - float(lo_px))
+    return float(lo_px) - pad_px <= value_px <= float(hi_px) + pad_px
+
+
 def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float) -> bool:
     """Whether the FOE lies in the obstacle's box widened by box_margin times its width / height on each side."""
-    dx = box_margin * (float(ob["x_max_px"]) - float(ob["x_min_px"]))
-    dy = box_margin * (float(ob["y_max_px"]) - float(ob["y_min_px"]))
-    return (
-        float(ob["x_min_px"]) - dx <= foe_x_px <= float(ob["x_max_px"]) + dx
-        and float(ob["y_min_px"]) - dy <= foe_y_px <= float(ob["y_max_px"]) + dy
-    )
+    return (_within_widened(foe_x_px, ob["x_min_px"], ob["x_max_px"], box_margin)
+            and _within_widened(foe_y_px, ob["y_min_px"], ob["y_max_px"], box_margin))
+
+
+def _bounded_and_confident(foe: "FoeResult") -> bool:
+    return foe.bounded and not foe.low_confidence
 
 
 def region_in_box(region_px: tuple[float, float, float, float], ob: np.void, box_margin: float) -> bool:
@@ -121,13 +127,13 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
     """One batch's decision; updates `state` (the consecutive-hit count, the roll votes, the pair hits)."""
     state.batches += 1
+    state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
     if obstacles is not None and obstacles.size and math.isfinite(float(obstacles[0]["foe_x_px"])):
         # A silhouette pair locates its own FOE from its flow magnitudes: better evidence than FAITH's region, which
         # the pair's wide joined box would hold on near passes too.
         state.consecutive = state.roll_votes = 0
         by_pair = _decide_by_silhouette_pair(foe, obstacles, state, settings)
         return by_pair if by_pair is not None else Decision(False, 0, _pair_text(obstacles[0], state, settings), obstacles[0])
-    state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
     return _decide_by_foe(foe, obstacles, state, settings)
 
 
@@ -147,19 +153,17 @@ def _decide_by_silhouette_pair(foe: "FoeResult | None", obstacles: np.ndarray, s
     (within silhouette_region_tolerance_px) when there is one: the flow directions of the whole image constrain it
     too, and two edges at different depths taken for one pole give an FOE they exclude.
     """
-    state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
     pair = obstacles[0]
     foe_x_px, ttc_s = float(pair["foe_x_px"]), float(pair["mean_ttc_s"])
     if not ttc_s < settings.ttc_threshold_s:
         return None
-    if foe is not None and foe.bounded and not foe.low_confidence:
+    if foe is not None and _bounded_and_confident(foe):
         return None  # FAITH has located the FOE itself, and put it elsewhere
     if foe is not None and foe.region_px is not None:
         tolerance_px = settings.silhouette_region_tolerance_px
         if not foe.region_px[0] - tolerance_px <= foe_x_px <= foe.region_px[1] + tolerance_px:
             return None
-    margin_px = settings.box_margin * (float(pair["x_max_px"]) - float(pair["x_min_px"]))
-    if not float(pair["x_min_px"]) - margin_px <= foe_x_px <= float(pair["x_max_px"]) + margin_px:
+    if not _within_widened(foe_x_px, pair["x_min_px"], pair["x_max_px"], settings.box_margin):
         return None
     state.pair_hits.append(state.batches)
     hits = f"{len(state.pair_hits)} silhouette-pair hit(s) in the last {settings.silhouette_window_batches} batches"
@@ -189,14 +193,14 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
         return clear("no cluster has a finite TTC", priority)
     foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
     box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
-    bounded_point = foe.bounded and not foe.low_confidence
+    bounded_point = _bounded_and_confident(foe)
     if settings.hit_test == "region" and foe.region_px is not None and not bounded_point:
         x0, x1, y0, y1 = foe.region_px
         foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
         if not region_in_box(foe.region_px, priority, settings.box_margin):
             return clear(f"{foe_text} not inside the widened box of {box_text}", priority)
     else:
-        if settings.hit_test != "point" and (foe.low_confidence or not foe.bounded):
+        if settings.hit_test != "point" and not bounded_point:
             why = "low confidence" if foe.low_confidence else f"unbounded ({foe.side})"
             return clear(f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px {why}: no evidence of a course", priority)
         if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin):
