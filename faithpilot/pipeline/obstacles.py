@@ -116,23 +116,39 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     for i, seed in enumerate(obstacles):
         if taken[i]:
             continue
-        joined = seed.copy()
-        for j in range(i + 1, obstacles.size) if motion[i] is not None else ():
-            other = obstacles[j]
-            if taken[j] or motion[j] is None or not _side_by_side(seed, other, settings):
-                continue
-            expansion = pair_expansion(motion[i], motion[j])
-            if expansion is None:
-                continue
-            taken[j] = True
-            for key, pick in (("x_min_px", min), ("y_min_px", min), ("x_max_px", max), ("y_max_px", max)):
-                joined[key] = pick(joined[key], other[key])
-            joined["size"] += other["size"]
-            joined["foe_x_px"], joined["mean_ttc_s"] = expansion
-            break
-        out.append(joined)
+        partner = _first_partner(i, obstacles, motion, taken, settings)
+        if partner is None:
+            out.append(seed)
+            continue
+        j, expansion = partner
+        taken[j] = True
+        out.append(_pair(seed, obstacles[j], expansion))
     result = np.array(out, dtype=OBSTACLE_DTYPE)
     return result[np.argsort(result["mean_ttc_s"], kind="stable")]
+
+
+def _first_partner(i: int, obstacles: np.ndarray, motion: list, taken: np.ndarray,
+                   settings: ObstacleSettings) -> tuple[int, tuple[float, float]] | None:
+    """(index, pair_expansion) of the first free later silhouette that pairs with silhouette i, or None."""
+    if motion[i] is None:
+        return None
+    for j in range(i + 1, obstacles.size):
+        if taken[j] or motion[j] is None or not _side_by_side(obstacles[i], obstacles[j], settings):
+            continue
+        expansion = pair_expansion(motion[i], motion[j])
+        if expansion is not None:
+            return j, expansion
+    return None
+
+
+def _pair(a: np.void, b: np.void, expansion: tuple[float, float]) -> np.void:
+    """One obstacle spanning both silhouettes, with the pair's FOE x and TTC."""
+    joined = a.copy()
+    for key, pick in (("x_min_px", min), ("y_min_px", min), ("x_max_px", max), ("y_max_px", max)):
+        joined[key] = pick(joined[key], b[key])
+    joined["size"] += b["size"]
+    joined["foe_x_px"], joined["mean_ttc_s"] = expansion
+    return joined
 
 
 def _side_by_side(a: np.void, b: np.void, settings: ObstacleSettings) -> bool:
