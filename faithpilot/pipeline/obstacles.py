@@ -68,13 +68,14 @@ def _is_silhouette(ob: np.void, max_aspect: float) -> bool:
     return height > 0.0 and width <= max_aspect * height
 
 
-def _edge_motion(flow: np.ndarray, labels: np.ndarray, label: int, min_vectors: int) -> tuple[float, float] | None:
-    """(mean x px, median horizontal flow px/s) of a cluster's vectors on vertical edges, or None if too few."""
-    u = flow["u"].astype(np.float64)
-    on_vertical_edge = (labels == label) & (np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64)))
-    if np.count_nonzero(on_vertical_edge) < min_vectors:
+def _edge_motion(x_px: np.ndarray, u_px_per_s: np.ndarray, labels: np.ndarray, label: int,
+                 min_vectors: int) -> tuple[float, float] | None:
+    """(mean x px, median horizontal flow px/s) of one cluster's vectors, given only those on vertical edges; None
+    if too few."""
+    member = labels == label
+    if np.count_nonzero(member) < min_vectors:
         return None
-    return float(flow["x"][on_vertical_edge].astype(np.float64).mean()), float(np.median(u[on_vertical_edge]))
+    return float(x_px[member].mean()), float(np.median(u_px_per_s[member]))
 
 
 def pair_expansion(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float] | None:
@@ -106,8 +107,12 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     """
     if not settings.join_silhouettes or obstacles.size < 2:
         return obstacles
+    u = flow["u"].astype(np.float64)
+    on_vertical_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
+    x_edge, u_edge = flow["x"][on_vertical_edge].astype(np.float64), u[on_vertical_edge]
+    labels_edge = labels[on_vertical_edge]
     motion = [
-        _edge_motion(flow, labels, int(ob["label"]), settings.silhouette_min_vectors)
+        _edge_motion(x_edge, u_edge, labels_edge, int(ob["label"]), settings.silhouette_min_vectors)
         if _is_silhouette(ob, settings.silhouette_max_aspect) else None
         for ob in obstacles
     ]
