@@ -108,6 +108,10 @@ def _place(
     )
 
 
+def _scene_name(settings: ScenarioSettings, low_texture: bool) -> str:
+    return settings.low_texture_scene if low_texture else settings.scene
+
+
 def default_scenario(settings: ScenarioSettings, seed: int = 1) -> Scenario:
     """The paper's flight: straight at one pole, dead centre, from settings.start_distance_m."""
     return _scenario(
@@ -120,7 +124,7 @@ def default_scenario(settings: ScenarioSettings, seed: int = 1) -> Scenario:
 def offset_scenario(settings: ScenarioSettings, lateral_offset_m: float, seed: int = 1,
                     low_texture: bool = False) -> Scenario:
     """The default flight with the pole moved sideways (a near pass when it clears the swept width)."""
-    pole_r = scene_poles(settings.low_texture_scene if low_texture else settings.scene)[0].radius_m
+    pole_r = scene_poles(_scene_name(settings, low_texture))[0].radius_m
     kind: Kind = "collision" if is_collision_course(lateral_offset_m, pole_r, settings.vehicle_width_m) else "near_pass"
     return _scenario(
         settings, kind=kind, heading_rad=0.0, distance_m=settings.start_distance_m, lateral_offset_m=lateral_offset_m,
@@ -134,7 +138,7 @@ def random_scenario(settings: ScenarioSettings, seed: int, index: int, low_textu
     """Trial `index` of the campaign seeded `seed`; the same (seed, index, low_texture) always gives the same flight."""
     rng = np.random.default_rng([seed, index, int(low_texture)])
     s = settings
-    pole_r = scene_poles(s.low_texture_scene if low_texture else s.scene)[0].radius_m
+    pole_r = scene_poles(_scene_name(s, low_texture))[0].radius_m
     half_swept = pole_r + 0.5 * s.vehicle_width_m
     kind: Kind = "collision" if rng.random() < s.collision_fraction else "near_pass"
     side = 1.0 if rng.random() < 0.5 else -1.0
@@ -165,7 +169,7 @@ def _scenario(
     speed_mps: float, texture_density: float, noise_scale: float, contrast_scale: float, seed: int,
     low_texture: bool, label: str,
 ) -> Scenario:
-    scene = s.low_texture_scene if low_texture else s.scene
+    scene = _scene_name(s, low_texture)
     poles = scene_poles(scene)
     return Scenario(
         scene=scene,
