@@ -10,13 +10,14 @@ from faithpilot.config import FaithpilotConfig
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sim.campaign import TrialOutcome, rates, report_lines
 from faithpilot.sim.closed_loop import imu_window, pilot_cruise_frame
+from faithpilot.sim.scene import Scene, load_scene
 from faithpilot.sim.settings import ImuSimSettings, VehicleSettings
 from faithpilot.sim.vehicle import GRAVITY_MPS2, Vehicle, VehicleInit
 
 
-def _outcome(i, kind, verdict, avoid, avoid_distance_m=2.0):
+def _outcome(i, kind, verdict, avoid, avoid_distance_m=2.0, wall_s=5.0):
     return TrialOutcome(i, kind, False, verdict, avoid, 1.0, 0.0, 1.5, 0.0, 3.0, 10.0, "end",
-                        avoid_distance_m if avoid else math.nan, "")
+                        avoid_distance_m if avoid else math.nan, "", wall_s if avoid else math.nan)
 
 
 def test_campaign_rates_count_courses_and_passes_separately():
@@ -27,16 +28,33 @@ def test_campaign_rates_count_courses_and_passes_separately():
         _outcome(3, "collision", "avoided", True),
         _outcome(4, "near_pass", "no decision", False),
         _outcome(5, "near_pass", "avoided", True),
-        _outcome(6, "near_pass", "avoided", True, avoid_distance_m=-0.2),
+        _outcome(6, "near_pass", "avoided", True, avoid_distance_m=-0.2, wall_s=1.9),
         _outcome(7, "near_pass", "no decision", False),
     ]
-    r = rates(outcomes)
+    r = rates(outcomes, ttc_threshold_s=2.5)
     assert (r.collision_courses, r.avoided, r.collided, r.near_passes, r.false_alarms) == (4, 2, 2, 4, 2)
-    assert r.false_alarms_past_pole == 1
-    assert r.success_rate == 0.5 and r.false_alarm_rate == 0.5
-    text = "\n".join(report_lines(outcomes, "unit"))
-    assert "avoided): 2/4 = 50.0 %" in text and "avoidance): 2/4 = 50.0 %" in text and "20/25 = 80 %" in text
-    assert "1 of them started after the pole was passed" in text
+    assert r.false_alarms_past_pole == 1 and r.false_alarms_wall_ahead == 1
+    assert r.success_rate == 0.5 and r.false_alarm_rate == 0.5 and r.misread_rate == 0.25
+    assert rates(outcomes, ttc_threshold_s=1.8).false_alarms_wall_ahead == 0  # the wall was 1.9 s ahead
+    text = "\n".join(report_lines(outcomes, "unit", 2.5))
+    assert "avoided): 2/4 = 50.0 %" in text and "avoidance: 2/4 = 50.0 %" in text and "20/25 = 80 %" in text
+    assert "1 of them started after the pole was passed, 1 with the arena's wall truly under 2.5 s ahead" in text
+    assert "misread, no wall that close): 1/4 = 25.0 %" in text
+
+
+@pytest.mark.parametrize(
+    "position_m, direction_xy, expected_m",
+    [
+        ((1.0, 0.0, 1.0), (1.0, 0.0), 4.0),  # straight at the far wall x = 5
+        ((1.0, 0.0, 1.0), (-1.0, 0.0), 6.0),
+        ((0.0, 0.0, 1.0), (1.0, 1.0), 5.0 * math.sqrt(2.0)),  # into the corner
+        ((1.0, 3.0, 1.0), (math.cos(math.radians(30.0)), math.sin(math.radians(30.0))), 4.0),  # side wall y = 5
+    ],
+)
+def test_wall_distance_in_the_arena(position_m, direction_xy, expected_m):
+    arena = load_scene("arena_one_pole")  # a 10 m x 10 m box around the origin; the pole does not count
+    assert arena.wall_distance_m(position_m, direction_xy) == pytest.approx(expected_m)
+    assert Scene("empty").wall_distance_m(position_m, direction_xy) == math.inf
 
 
 def _hover_states(roll_us=1500):

@@ -42,11 +42,15 @@ class TrialOutcome:
     #: avoidance long before the pole came within the TTC threshold was not caused by the pole.
     first_avoid_distance_m: float
     first_avoid_cause: str
+    #: True time for the vehicle to reach the arena's walls along its velocity when the first avoidance started, s
+    #: (NaN without one): under the TTC threshold, a wall was truly that close ahead.
+    first_avoid_wall_s: float = math.nan
 
 
 def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool) -> TrialOutcome:
     from faithpilot.sim.closed_loop import fly_virtual
     from faithpilot.sim.scenario import random_scenario
+    from faithpilot.sim.scene import load_scene
 
     scenario = random_scenario(config.sim.scenario, seed, index, low_texture)
     result = fly_virtual(scenario, config)
@@ -56,8 +60,11 @@ def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool
         i = min(int(np.searchsorted(result.states["t_us"], avoid[0]["t_us"])), result.states.size - 1)
         st = result.states[i]
         avoid_distance_m = scenario.along_course_m(pole.x_m, pole.y_m) - scenario.along_course_m(st["x_m"], st["y_m"])
+        speed_mps = math.hypot(st["vx_mps"], st["vy_mps"])
+        wall_m = load_scene(scenario.scene).wall_distance_m((st["x_m"], st["y_m"], st["z_m"]), (st["vx_mps"], st["vy_mps"]))
+        avoid_wall_s = wall_m / speed_mps if speed_mps > 0.0 else math.inf
     else:
-        avoid_distance_m = math.nan
+        avoid_distance_m = avoid_wall_s = math.nan
     return TrialOutcome(
         index=index,
         kind=scenario.kind,
@@ -73,6 +80,7 @@ def run_trial(config: FaithpilotConfig, seed: int, index: int, low_texture: bool
         end_reason=result.end_reason,
         first_avoid_distance_m=avoid_distance_m,
         first_avoid_cause=avoid[0]["cause"] if avoid else "",
+        first_avoid_wall_s=avoid_wall_s,
     )
 
 
@@ -125,6 +133,9 @@ class CampaignRates:
     #: False alarms whose avoidance started only once the vehicle had passed the pole (along the course): something
     #: else ahead (the arena's far wall) triggered them; still counted in false_alarms.
     false_alarms_past_pole: int
+    #: False alarms that started with a wall truly within the TTC threshold ahead (first_avoid_wall_s): an obstacle
+    #: was inside the threshold, so the avoidance was due; not near passes misread as obstacles.
+    false_alarms_wall_ahead: int
 
     @property
     def success_rate(self) -> float:
@@ -134,8 +145,16 @@ class CampaignRates:
     def false_alarm_rate(self) -> float:
         return self.false_alarms / self.near_passes if self.near_passes else float("nan")
 
+    @property
+    def misread_rate(self) -> float:
+        """Near passes with an avoidance and no wall inside the threshold ahead: the pole's pass misread."""
+        misread = self.false_alarms - self.false_alarms_wall_ahead
+        return misread / self.near_passes if self.near_passes else float("nan")
 
-def rates(outcomes: list[TrialOutcome]) -> CampaignRates:
+
+def rates(outcomes: list[TrialOutcome], ttc_threshold_s: float) -> CampaignRates:
+    """Counts of a campaign; ttc_threshold_s is pipeline.decision's (a wall truly closer in time was due an
+    avoidance)."""
     courses = [o for o in outcomes if o.kind == "collision"]
     passes = [o for o in outcomes if o.kind == "near_pass"]
     return CampaignRates(
@@ -145,11 +164,12 @@ def rates(outcomes: list[TrialOutcome]) -> CampaignRates:
         near_passes=len(passes),
         false_alarms=sum(o.avoid_started for o in passes),
         false_alarms_past_pole=sum(o.avoid_started and o.first_avoid_distance_m < 0.0 for o in passes),
+        false_alarms_wall_ahead=sum(o.avoid_started and o.first_avoid_wall_s <= ttc_threshold_s for o in passes),
     )
 
 
-def report_lines(outcomes: list[TrialOutcome], label: str) -> list[str]:
-    r = rates(outcomes)
+def report_lines(outcomes: list[TrialOutcome], label: str, ttc_threshold_s: float) -> list[str]:
+    r = rates(outcomes, ttc_threshold_s)
     paper = PAPER_SUCCESS[0] / PAPER_SUCCESS[1]
     wall = sum(o.wall_s for o in outcomes)
     flight = sum(o.flight_s for o in outcomes)
@@ -157,9 +177,11 @@ def report_lines(outcomes: list[TrialOutcome], label: str) -> list[str]:
         f"{label}: {len(outcomes)} trials ({r.collision_courses} collision courses, {r.near_passes} near passes)",
         f"  success (collision courses avoided): {r.avoided}/{r.collision_courses} = {100 * r.success_rate:.1f} %"
         f"   [paper: {PAPER_SUCCESS[0]}/{PAPER_SUCCESS[1]} = {100 * paper:.0f} %; goal >= {100 * GOAL_SUCCESS:.0f} %]",
-        f"  false alarms (near passes with an avoidance): {r.false_alarms}/{r.near_passes} = "
-        f"{100 * r.false_alarm_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]; "
-        f"{r.false_alarms_past_pole} of them started after the pole was passed",
+        f"  near passes with an avoidance: {r.false_alarms}/{r.near_passes} = {100 * r.false_alarm_rate:.1f} %; "
+        f"{r.false_alarms_past_pole} of them started after the pole was passed, {r.false_alarms_wall_ahead} with "
+        f"the arena's wall truly under {ttc_threshold_s:g} s ahead",
+        f"  false alarms (near passes misread, no wall that close): {r.false_alarms - r.false_alarms_wall_ahead}/"
+        f"{r.near_passes} = {100 * r.misread_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
         f"  collisions (any trial): {r.collided}",
         f"  first avoidance, distance left to the pole: median {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'collision')} m "
         f"on collision courses, {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'near_pass')} m on near passes",
@@ -187,7 +209,7 @@ def run_campaign_cli(
 ) -> int:
     outcomes = run_campaign(config, trials, jobs, seed, low_texture)
     label = "low-texture pole" if low_texture else "textured pole"
-    for line in report_lines(outcomes, f"{label}, seed {seed}"):
+    for line in report_lines(outcomes, f"{label}, seed {seed}", config.pipeline.decision.ttc_threshold_s):
         print(line)
     name = f"campaign_{'low_texture_' if low_texture else ''}seed{seed}_n{trials}.csv"
     print(f"per-trial results: {write_csv(outcomes, out / name)}")

@@ -14,6 +14,7 @@ Frames: world x, y horizontal, z up, metres (docs/architecture.md).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -133,6 +134,25 @@ class Scene:
         cyl_tex = np.array([c.texture.packed() for c in self.cylinders], dtype=np.float64).reshape(-1, 6)
         pln_tex = np.array([p.texture.packed() for p in self.planes], dtype=np.float64).reshape(-1, 6)
         return cyl, cyl_tex, pln, pln_tex
+
+    def wall_distance_m(self, position_m, direction_xy) -> float:
+        """Distance from position_m along the horizontal direction_xy to the first wall (a vertical plane) it meets,
+        m; inf if none."""
+        p = np.asarray(position_m, dtype=np.float64)
+        d = np.array([direction_xy[0], direction_xy[1], 0.0], dtype=np.float64)
+        d /= np.linalg.norm(d)
+        nearest_m = math.inf
+        for plane in self.planes:
+            u, v = np.asarray(plane.u_axis), np.asarray(plane.v_axis)
+            normal = np.cross(u, v)
+            facing = float(normal @ d)
+            if abs(normal[2]) > 0.5 or abs(facing) < 1e-12:
+                continue  # the floor or a ceiling, or a wall parallel to the ray
+            along_m = float(normal @ (np.asarray(plane.origin_m) - p)) / facing
+            hit = p + along_m * d - np.asarray(plane.origin_m)
+            if 0.0 < along_m < nearest_m and 0.0 <= u @ hit <= plane.size_u_m and 0.0 <= v @ hit <= plane.size_v_m:
+                nearest_m = along_m
+        return nearest_m
 
     def with_cylinders(self, cylinders) -> "Scene":
         """The same arena with other poles (the closed loop and the ODA replay place their own)."""
