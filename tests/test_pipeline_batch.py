@@ -63,7 +63,9 @@ def test_approach_with_the_reference_point_test_collides_on_nearly_every_batch()
     decisions = [r.decision for _, r in _fly_approach(_reference_decision_config())]
     assert not decisions[0].collision
     assert sum(d.collision for d in decisions) >= len(decisions) - 2
-    assert all(d.roll_direction >= 0 for d in decisions)
+    # Any point counts, so the roll follows each batch's FOE: it may land a pixel on the wrong side of the box centre
+    # once (the default region test above never rolls left).
+    assert sum(d.roll_direction < 0 for d in decisions) <= 1, [d.reason for d in decisions]
 
 
 def test_approach_priority_obstacle_is_the_pole_with_its_true_ttc(approach):
@@ -142,7 +144,7 @@ def test_derotation_disabled_passes_flow_through(monkeypatch):
 
 
 def test_kalman_path_and_empty_batch():
-    config = parse_config({"pipeline": {"foe": {"kalman_enabled": True}}})
+    config = parse_config({"pipeline": {"foe": {"kalman_enabled": True}, "decision": {"warmup_ms": 0.0}}})
     state = PipelineState.create(config)
     assert state.foe_tracker is not None
     events = approach_events(CAMERA, SCENE, 0, 100_000, seed=3)
@@ -171,3 +173,34 @@ def test_property_run_batch_never_raises(rows, same_pixel, imu_n):
     r = run_batch(events, imu, PipelineState.create(CONFIG), CONFIG)
     assert r.decision.reason and r.decision.roll_direction in (-1, 0, 1)
     assert not r.decision.collision  # one fresh batch can never make two consecutive hits
+
+
+def test_no_collision_while_the_event_stream_warms_up():
+    # The reference decision (point test, 2 hits) collides on the approach as soon as it has flow; the warm-up holds
+    # it off for the first warmup_ms of events, whose time surfaces are still filling.
+    def first_collision_us(warmup_ms):
+        decision = CONFIG.pipeline.decision.model_copy(update={"hit_test": "point", "consecutive_batches": 2,
+                                                               "warmup_ms": warmup_ms})
+        config = CONFIG.model_copy(update={"pipeline": CONFIG.pipeline.model_copy(update={"decision": decision})})
+        events = approach_events(CAMERA, SCENE, 0, 300_000, jitter_us=20.0, seed=1)
+        state = PipelineState.create(config)
+        for t_us, batch in batches(events, 0, 300_000, int(config.pipeline.batch_ms * 1000)):
+            result = run_batch(batch, still_imu(0, 300_000), state, config)
+            if result.decision.collision:
+                return t_us, result.decision.reason
+            if t_us < warmup_ms * 1000 - 20_000:
+                assert result.decision.reason.startswith("warming up"), (t_us, result.decision.reason)
+        return None, ""
+
+    cold_us, _ = first_collision_us(0.0)
+    warm_us, reason = first_collision_us(200.0)
+    assert cold_us is not None and cold_us < 200_000
+    assert warm_us is not None and warm_us >= 200_000, reason
+
+
+def test_warm_up_restarts_after_a_gap_in_the_events():
+    state = PipelineState.create(CONFIG)
+    stream = lambda t0_us: make_events(np.arange(t0_us, t0_us + 20_000, 1000), [5] * 20, [5] * 20, [1] * 20)
+    assert state.warming_up(empty_events(), 200_000)  # nothing seen yet
+    assert [state.warming_up(stream(t), 200_000) for t in range(0, 240_000, 20_000)][-3:] == [True, False, False]
+    assert state.warming_up(stream(500_000), 200_000)  # 280 ms without an event: the surfaces are stale

@@ -37,6 +37,34 @@ def edge_events(angle_deg, speed, travel_px=40.0, jitter_us=None, seed=0):
 def test_state_starts_empty():
     state = FlowState.create(240, 180)
     assert state.sae_us.shape == (2, 240, 180) and (state.sae_us == NEVER_US).all()
+    assert state.seen_us.shape == (2, 240, 180) and (state.seen_us == NEVER_US).all()
+    assert state.sweep_us.shape == (2, 240, 180) and (state.sweep_us == 0.0).all()
+
+
+@pytest.mark.parametrize("speed", [20.0, 50.0, 300.0, 1500.0])
+def test_a_high_contrast_edge_that_fires_several_events_per_pixel_is_measured_at_its_speed(speed):
+    # Five events per crossing, spread over the time the edge takes to sweep a pixel (a brightness step of five
+    # contrast thresholds): each pixel is dated by the first of them, as if it had fired once.
+    events = moving_edges(CAMERA, np.radians(30.0), speed, int(30.0 / speed * 1e6), jitter_us=20.0, seed=2,
+                          events_per_crossing=5)
+    speed_err, angle_err = errors(flow_of(events), np.radians(30.0), speed)
+    assert np.median(speed_err) < 0.03 and np.median(angle_err) < 3.0
+
+
+def test_without_the_burst_rule_a_slow_high_contrast_edge_comes_out_too_fast():
+    events = moving_edges(CAMERA, np.radians(30.0), 50.0, 600_000, jitter_us=20.0, seed=2, events_per_crossing=5)
+    stamped_by_the_last = flow_of(events, FlowSettings(burst_gap_us=0))
+    speed = np.hypot(stamped_by_the_last["u"], stamped_by_the_last["v"])
+    assert np.median(speed) > 1.15 * 50.0
+
+
+def test_the_burst_rule_keeps_a_fast_textures_next_edge():
+    # 16 px stripes at 1500 px/s: a pixel's next same-polarity edge comes 10.7 ms after the last, inside
+    # burst_gap_us (15 ms) but many sweep times (0.7 ms) later: a new crossing, fitted.
+    events = moving_edges(CAMERA, np.radians(30.0), 1500.0, 40_000, jitter_us=5.0, seed=2)
+    flow = flow_of(events)
+    assert len(flow) > 0.6 * len(events)
+    assert np.median(errors(flow, np.radians(30.0), 1500.0)[0]) < 0.03
 
 
 @pytest.mark.parametrize(
@@ -116,6 +144,10 @@ def test_bad_input_raises_clear_errors():
         flow_of(np.zeros((2, 2)))
     with pytest.raises(ValueError, match=r"\(2, 240, 180\)"):
         normal_flow(empty_events(), FlowState.create(100, 100), SETTINGS, CAMERA)
+    bad = FlowState.create(240, 180)
+    bad.sweep_us = bad.sweep_us.astype(np.float32)
+    with pytest.raises(ValueError, match="sweep_us"):
+        normal_flow(empty_events(), bad, SETTINGS, CAMERA)
     with pytest.raises(ValueError, match="min_points = 10"):
         FlowSettings(radius_px=1, min_points=10)
 

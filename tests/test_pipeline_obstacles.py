@@ -164,3 +164,58 @@ def test_a_pair_does_not_overrule_a_bounded_confident_faith_foe():
                          n_vectors=280, region_px=(0.0, left_edge_px, 0.0, 120.0))
 
     assert not any(d.collision for d in _fly(bounded, flow, labels, batches=set(range(12))))
+
+
+def slow_near_edge(n_near=12, near_rows=None, speckle=20, seed=0, near_ttc_s=1.3):
+    """A course 3 cm right of a plain pole's right edge at 2 m: the left (far) edge forms a cluster, the right one,
+    next to the FOE, barely moves and leaves n_near unclustered vectors (label -1) among scattered speckle.
+    near_ttc_s other than the pole's 1.3 s puts that column at another depth."""
+    foe_x_px, ttc_s, depth_m = CX_PX, 1.3, 2.0
+    far_flow, far_labels = pole_edges(foe_x_px, ttc_s, depth_m, -0.53, -0.53)
+    keep = far_labels == 0
+    near_x_px = CX_PX + FX_PX * -0.03 / depth_m
+    rows = np.linspace(25.0, 150.0, n_near) if near_rows is None else np.asarray(near_rows, dtype=float)
+    rng = np.random.default_rng(seed)
+    speckle_x = rng.uniform(150.0, 240.0, speckle)
+    xs = np.r_[far_flow["x"][keep], np.full(rows.size, near_x_px), speckle_x]
+    ys = np.r_[far_flow["y"][keep], rows, rng.uniform(0.0, 180.0, speckle)]
+    us = np.r_[far_flow["u"][keep], np.full(rows.size, (near_x_px - foe_x_px) / near_ttc_s),
+               rng.normal(0.0, 30.0, speckle)]
+    labels = np.r_[np.zeros(int(keep.sum()), dtype=np.int64), np.full(rows.size + speckle, -1, dtype=np.int64)]
+    return make_flow(x=xs, y=ys, u=us, v=[0.0] * xs.size), labels, near_x_px
+
+
+def test_a_pole_whose_near_edge_is_too_slow_to_cluster_pairs_with_that_edges_loose_vectors():
+    flow, labels, near_x_px = slow_near_edge()
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    assert obs.size == 1 and np.isnan(obs["foe_x_px"][0])  # one silhouette: no partner cluster
+    joined = join_silhouettes(obs, flow, labels, JOIN)
+    assert joined.size == 1
+    pole = joined[0]
+    assert pole["foe_x_px"] == pytest.approx(CX_PX, abs=1e-3)  # 3 cm (3.2 px) right of the near edge
+    assert pole["mean_ttc_s"] == pytest.approx(1.3, rel=1e-4)
+    assert pole["x_max_px"] == pytest.approx(near_x_px)
+    assert pole["size"] == obs["size"][0] + 12
+    decisions = _fly(lambda k: _region_foe((near_x_px - 2.0, 240.0)), flow, labels, batches=set(range(12)))
+    assert decisions[2].collision and decisions[2].roll_direction == 1, decisions[2].reason
+
+
+@pytest.mark.parametrize(
+    "change, why",
+    [
+        (dict(n_near=0), "speckle only: no column"),
+        (dict(n_near=4), "a column of 4 vectors, 5 needed"),
+        (dict(near_rows=np.linspace(60.0, 75.0, 12)), "a column over 15 px of the silhouette's 140 px height"),
+        (dict(near_ttc_s=0.1), "a column at 32 px/s, 3/4 of the silhouette's 43 px/s: not the slow edge"),
+    ],
+)
+def test_a_lone_silhouette_without_a_column_of_loose_vectors_stays_alone(change, why):
+    flow, labels, _ = slow_near_edge(**change)
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    assert same(join_silhouettes(obs, flow, labels, JOIN), obs), why
+
+
+def test_loose_edges_can_be_switched_off():
+    flow, labels, _ = slow_near_edge()
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    assert same(join_silhouettes(obs, flow, labels, ObstacleSettings(silhouette_loose_edges=False)), obs)

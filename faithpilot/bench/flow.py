@@ -58,11 +58,17 @@ def moving_edges(
     period_px: float = 16.0,
     jitter_us: float = 0.0,
     seed: int = 0,
+    events_per_crossing: int = 1,
 ) -> np.ndarray:
     """Straight edges with unit normal n = (cos a, sin a), moving along n at speed_px_per_s in undistorted px.
 
     Edge k sits at n.(q - c) = s t - k period/2 (q undistorted position, c the principal point), ON for even k,
-    OFF for odd k, so the true normal flow everywhere is speed * n. Events in [0, duration_us), time-sorted."""
+    OFF for odd k, so the true normal flow everywhere is speed * n. Events in [0, duration_us), time-sorted.
+    events_per_crossing > 1: a high-contrast edge, whose brightness step is several contrast thresholds, fires that
+    many events at a pixel, evenly over the time the edge takes to sweep one pixel (as the event simulator and a
+    real sensor do); the crossing time is the first of them."""
+    if events_per_crossing < 1:
+        raise ValueError(f"events_per_crossing = {events_per_crossing}: need at least one")
     ux, uy = camera.undistortion_table_px
     xs, ys = pixel_grid(camera)
     w = np.cos(normal_angle_rad) * (ux[xs, ys] - camera.cx_px) + np.sin(normal_angle_rad) * (uy[xs, ys] - camera.cy_px)
@@ -71,12 +77,14 @@ def moving_edges(
     ts, xo, yo, po = [], [], [], []
     for k in range(int(np.floor(w.min() / half)) - 1, int(np.ceil((w.max() + reach_px) / half)) + 1):
         # Edge k crosses the pixel when s t = w + k half.
-        t = (w + k * half) / speed_px_per_s * 1e6
-        hit = (t >= 0) & (t < duration_us)
-        ts.append(t[hit])
-        xo.append(xs[hit])
-        yo.append(ys[hit])
-        po.append(np.full(int(hit.sum()), 1 if k % 2 == 0 else -1, dtype=np.int8))
+        crossing_us = (w + k * half) / speed_px_per_s * 1e6
+        for j in range(events_per_crossing):
+            t = crossing_us + j / events_per_crossing / speed_px_per_s * 1e6
+            hit = (t >= 0) & (t < duration_us)
+            ts.append(t[hit])
+            xo.append(xs[hit])
+            yo.append(ys[hit])
+            po.append(np.full(int(hit.sum()), 1 if k % 2 == 0 else -1, dtype=np.int8))
     columns = [np.concatenate(c) for c in (ts, xo, yo, po)]
     return jittered_events(*columns, jitter_us, seed)
 
@@ -98,14 +106,15 @@ def throughput_events_per_s(events: np.ndarray, settings: FlowSettings, camera: 
 
 
 def accuracy_table(
-    settings: FlowSettings, camera: CameraModel, jitter_us: float, travel_px: float
+    settings: FlowSettings, camera: CameraModel, jitter_us: float, travel_px: float, events_per_crossing: int = 1
 ) -> dict[tuple[float, float], tuple[float, float]]:
     """(speed, angle) -> (median relative speed error, fraction of events with a vector)."""
     table = {}
     for speed in SPEEDS_PX_PER_S:
         for angle in ANGLES_DEG:
             duration_us = int(travel_px / speed * 1e6)
-            events = moving_edges(camera, np.radians(angle), speed, duration_us, jitter_us=jitter_us, seed=int(angle))
+            events = moving_edges(camera, np.radians(angle), speed, duration_us, jitter_us=jitter_us, seed=int(angle),
+                                  events_per_crossing=events_per_crossing)
             flow = normal_flow(events, FlowState.create(camera.width_px, camera.height_px), settings, camera)
             table[speed, angle] = (median_speed_error(flow, speed), flow.shape[0] / max(events.shape[0], 1))
     return table
@@ -143,12 +152,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed runs (the best is reported)")
     parser.add_argument("--jitter-us", type=float, default=20.0, help="timestamp jitter (Gaussian sigma), µs")
     parser.add_argument("--travel-px", type=float, default=40.0, help="distance each accuracy case's edges travel, px")
+    parser.add_argument("--events-per-crossing", type=int, default=1,
+                        help="accuracy cases: events each edge fires per pixel (a high-contrast edge fires several)")
     parser.add_argument("--compile-check", action="store_true", help="also time the first compile and a cached start")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.repeats < 1 or args.duration_ms <= 0 or args.speed <= 0 or args.travel_px <= 0:
-        print("faithpilot bench flow: --repeats, --duration-ms, --speed, --travel-px must be positive", file=sys.stderr)
+    if args.repeats < 1 or args.duration_ms <= 0 or args.speed <= 0 or args.travel_px <= 0 or args.events_per_crossing < 1:
+        print("faithpilot bench flow: --repeats, --duration-ms, --speed, --travel-px, --events-per-crossing must be "
+              "positive", file=sys.stderr)
         return 2
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core, as the target is stated
@@ -156,14 +168,22 @@ def run(args: argparse.Namespace) -> int:
     settings = FlowSettings()
     events = moving_edges(camera, 0.4, args.speed, int(args.duration_ms * 1000), jitter_us=args.jitter_us, seed=1)
     rate = throughput_events_per_s(events, settings, camera, args.repeats)
-    table = accuracy_table(settings, camera, args.jitter_us, args.travel_px)
+    table = accuracy_table(settings, camera, args.jitter_us, args.travel_px, args.events_per_crossing)
     overall = float(np.median([err for err, _ in table.values()]))
+    if args.events_per_crossing > 1:
+        # What the burst rule buys: the same edges with every pixel stamped by its newest event.
+        stamped_last = accuracy_table(settings.model_copy(update={"burst_gap_us": 0}), camera, args.jitter_us,
+                                      args.travel_px, args.events_per_crossing)
+        overall_last = float(np.median([err for err, _ in stamped_last.values()]))
 
     print(f"plane fit on {events.shape[0]} events ({args.speed:g} px/s edges, jitter {args.jitter_us:g} µs), one core")
     print(f"{'':28}{'faithpilot':>14}{'baseline':>14}{'target':>12}")
     baseline, target = BASELINE_EVENTS_PER_S / 1e6, TARGET_EVENTS_PER_S / 1e6
     print(f"{'throughput, M events/s':28}{rate / 1e6:14.2f}{baseline:14.2f}{target:>12.1f}")
     print(f"{'median speed error, %':28}{overall * 100:14.2f}{'n/a':>14}{TARGET_MEDIAN_SPEED_ERROR * 100:>12.1f}")
+    if args.events_per_crossing > 1:
+        print(f"  ({args.events_per_crossing} events per pixel crossing; without the burst rule, each pixel stamped by "
+              f"its newest event: {overall_last * 100:.2f} %)")
     print("  (baseline: the authors' C++ dvs_of plane fit, ~1.1 M events/s on these machines; no accuracy figure)")
     print()
     print("median speed error % (fraction of events with a vector) per speed and normal direction")

@@ -44,6 +44,9 @@ class PipelineState:
     #: pipeline.foe.seed; batch k draws with seed base_seed + k, so a replay is reproducible. None: OS entropy.
     base_seed: int | None
     batches: int = 0
+    #: Event time the stream (re)started, and of its newest event, µs: the decision waits pipeline.decision.warmup_ms.
+    stream_start_us: int | None = None
+    last_event_us: int | None = None
 
     @classmethod
     def create(cls, config: FaithpilotConfig) -> "PipelineState":
@@ -58,6 +61,16 @@ class PipelineState:
             foe_memory=HalfplaneMemory(),
             base_seed=foe.seed,
         )
+
+    def warming_up(self, events: np.ndarray, warmup_us: int) -> bool:
+        """Note a batch's events; whether the stream has run for less than warmup_us since it started or resumed
+        after a gap of at least that long (the time surfaces are then empty or stale)."""
+        if events.size:
+            first_us, last_us = int(events["t_us"][0]), int(events["t_us"][-1])
+            if self.last_event_us is None or first_us - self.last_event_us >= warmup_us:
+                self.stream_start_us = first_us
+            self.last_event_us = last_us
+        return self.stream_start_us is None or self.last_event_us - self.stream_start_us < warmup_us
 
     def next_seed(self) -> int | None:
         seed = None if self.base_seed is None else self.base_seed + self.batches
@@ -126,7 +139,11 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
     obstacles = join_silhouettes(detect_obstacles(flow_derotated, ttc_s, labels), flow_derotated, labels, cfg.obstacles)
     clock.lap("obstacles")
     was_colliding = state.decision.consecutive >= cfg.decision.consecutive_batches
-    decision = decide(foe, obstacles, state.decision, cfg.decision)
+    if state.warming_up(events, round(cfg.decision.warmup_ms * 1000)):
+        state.decision = DecisionState()
+        decision = Decision(False, 0, f"warming up: the event stream has run under {cfg.decision.warmup_ms:g} ms")
+    else:
+        decision = decide(foe, obstacles, state.decision, cfg.decision)
     clock.lap("decision")
     if decision.collision != was_colliding:
         log.info("pipeline.collision" if decision.collision else "pipeline.clear", roll=decision.roll_direction,

@@ -8,7 +8,13 @@ Differences from the authors' dvs_of (faith_reference.md §1.2), each on purpose
 - the gap cut's time scale is the age of the min_points-th youngest neighbour, not the first non-collinear one
   (one jittered near-zero age there truncated whole edges);
 - the SAE is explicitly initialised (NEVER_US = "no event yet"), and border pixels use the part of their patch that
-  lies on the sensor instead of being rejected.
+  lies on the sensor instead of being rejected;
+- the SAE dates a pixel by the *first* event of a burst: a high-contrast edge fires several same-polarity events
+  while it sweeps one pixel, and stamping the pixel with the last of them flattens the time surface across the edge
+  (a 50 px/s edge came out up to 2.6x too fast on the simulated plain pole). An event soon after the pixel's
+  previous same-polarity event (chained: each repeat extends the burst) is a repeat: no fit, no stamp. "Soon" is
+  burst_sweeps times the time the pixel's last fitted edge took to cross one pixel, at most burst_gap_us (and
+  burst_gap_us before the pixel has a fit), so a fast texture's next edge is not taken for a repeat.
 """
 
 from __future__ import annotations
@@ -27,13 +33,18 @@ from faithpilot.types import FLOW_DTYPE
 
 @dataclass
 class FlowState:
-    #: int64 [2, width, height], newest event time per pixel, ON (index 0) and OFF (index 1); NEVER_US before the
-    #: first event (the authors' SAE was never initialised).
+    #: int64 [2, width, height], per pixel the time of the first event of its newest burst, ON (index 0) and OFF
+    #: (index 1); NEVER_US before the first event (the authors' SAE was never initialised).
     sae_us: np.ndarray
+    #: int64 [2, width, height], per pixel the time of its newest event, repeats included (where bursts chain).
+    seen_us: np.ndarray
+    #: float64 [2, width, height], per pixel the time its last fitted edge took to cross one pixel, µs (0: no fit).
+    sweep_us: np.ndarray
 
     @classmethod
     def create(cls, width_px: int, height_px: int) -> "FlowState":
-        return cls(new_time_map("FlowState", width_px, height_px, 2))
+        return cls(new_time_map("FlowState", width_px, height_px, 2), new_time_map("FlowState", width_px, height_px, 2),
+                   np.zeros((2, width_px, height_px), dtype=np.float64))
 
 
 # Running sums of a plane fit in one float64 array: n, Σx, Σy, Στ, Σxx, Σyy, Σxy, Σxτ, Σyτ, Σττ, with x, y the
@@ -80,9 +91,9 @@ def _solve_plane(sums, min_det_px4):
 
 @njit
 def _normal_flow_kernel(
-    t_us, x, y, p, sae_us, ux_px, uy_px,
+    t_us, x, y, p, sae_us, seen_us, sweep_us, ux_px, uy_px,
     radius, min_points, max_age_us, gap_factor, max_nmse, outlier_refits, min_det_px4, min_speed, max_speed,
-    out_t, out_x, out_y, out_u, out_v,
+    burst_gap_us, burst_sweeps, out_t, out_x, out_y, out_u, out_v,
 ):
     """Plane fit per event in time order; fills the out_* columns, returns (count, out_of_range, out_of_order)."""
     width = ux_px.shape[0]
@@ -105,9 +116,15 @@ def _normal_flow_kernel(
             continue
         ch = 0 if p[i] > 0 else 1
         t = t_us[i]
-        if t < sae_us[ch, xi, yi]:
+        seen = seen_us[ch, xi, yi]
+        if t < seen:
             out_of_order += 1
             continue
+        seen_us[ch, xi, yi] = t
+        sweep = sweep_us[ch, xi, yi]
+        repeat_us = burst_gap_us if sweep == 0.0 else min(np.float64(burst_gap_us), burst_sweeps * sweep)
+        if seen != NEVER_US and t - seen < repeat_us:
+            continue  # a repeat within the burst that dated this pixel
         sae_us[ch, xi, yi] = t
         # Gather the on-sensor part of the patch (the centre has age 0), insertion-sorted by age.
         m = 0
@@ -174,6 +191,7 @@ def _normal_flow_kernel(
         speed = 1e6 / np.sqrt(g2)
         if speed > max_speed or speed < min_speed:
             continue
+        sweep_us[ch, xi, yi] = 1e6 / speed
         out_t[count] = t
         out_x[count] = cx
         out_y[count] = cy
@@ -190,12 +208,18 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     Each event is fitted on its own polarity's SAE. Events outside the sensor are dropped (flow.out_of_range), as
     are events older than their pixel's stored time (flow.out_of_order)."""
     t_us, x, y, p = event_columns(events, "normal_flow")
-    check_time_map(state.sae_us, 3, "normal_flow", "FlowState.sae_us")
-    if state.sae_us.shape != (2, camera.width_px, camera.height_px):
-        raise ValueError(
-            f"normal_flow: FlowState.sae_us has shape {state.sae_us.shape}, the camera needs "
-            f"(2, {camera.width_px}, {camera.height_px})"
-        )
+    for name in ("sae_us", "seen_us"):
+        check_time_map(getattr(state, name), 3, "normal_flow", f"FlowState.{name}")
+        if getattr(state, name).shape != (2, camera.width_px, camera.height_px):
+            raise ValueError(
+                f"normal_flow: FlowState.{name} has shape {getattr(state, name).shape}, the camera needs "
+                f"(2, {camera.width_px}, {camera.height_px})"
+            )
+    sweep = state.sweep_us
+    if not (isinstance(sweep, np.ndarray) and sweep.dtype == np.float64 and sweep.shape == state.sae_us.shape
+            and sweep.flags.c_contiguous and sweep.flags.writeable):
+        raise ValueError("normal_flow: FlowState.sweep_us must be a writable C-contiguous float64 array shaped like "
+                         "sae_us; build it with create()")
     ux_px, uy_px = camera.undistortion_table_px
     n = t_us.shape[0]
     out_t = np.empty(n, dtype=np.int64)
@@ -204,11 +228,11 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     out_u = np.empty(n, dtype=np.float32)
     out_v = np.empty(n, dtype=np.float32)
     count, out_of_range, out_of_order = _normal_flow_kernel(
-        t_us, x, y, p, state.sae_us, ux_px, uy_px,
+        t_us, x, y, p, state.sae_us, state.seen_us, state.sweep_us, ux_px, uy_px,
         np.int64(settings.radius_px), np.int64(settings.min_points), np.int64(settings.max_age_us),
         float(settings.gap_factor), float(settings.max_nmse), np.int64(settings.outlier_refits),
         float(settings.min_determinant_px4), float(settings.min_speed_px_per_s), float(settings.max_speed_px_per_s),
-        out_t, out_x, out_y, out_u, out_v,
+        np.int64(settings.burst_gap_us), float(settings.burst_sweeps), out_t, out_x, out_y, out_u, out_v,
     )
     if out_of_range:
         count_drop("flow", "out_of_range", int(out_of_range))

@@ -105,7 +105,7 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     magnitudes (the per-vector TTCs assume FAITH's FOE, which the two edges alone may not bound). Wide clusters (a
     textured surface) are never joined. obstacles is detect_obstacles(flow, ..., labels).
     """
-    if not settings.join_silhouettes or obstacles.size < 2:
+    if not settings.join_silhouettes or obstacles.size == 0:
         return obstacles
     u = flow["u"].astype(np.float64)
     on_vertical_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
@@ -116,18 +116,21 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
         if _is_silhouette(ob, settings.silhouette_max_aspect) else None
         for ob in obstacles
     ]
+    unclustered = labels_edge < 0
+    loose = (x_edge[unclustered], flow["y"][on_vertical_edge][unclustered].astype(np.float64), u_edge[unclustered])
     taken = np.zeros(obstacles.size, dtype=bool)
     out = []
     for i, seed in enumerate(obstacles):
         if taken[i]:
             continue
         partner = _first_partner(i, obstacles, motion, taken, settings)
-        if partner is None:
-            out.append(seed)
+        if partner is not None:
+            j, expansion = partner
+            taken[j] = True
+            out.append(_pair(seed, obstacles[j], expansion))
             continue
-        j, expansion = partner
-        taken[j] = True
-        out.append(_pair(seed, obstacles[j], expansion))
+        loose_pair = _loose_edge_pair(seed, motion[i], loose, settings) if settings.silhouette_loose_edges else None
+        out.append(seed if loose_pair is None else loose_pair)
     result = np.array(out, dtype=OBSTACLE_DTYPE)
     return result[np.argsort(result["mean_ttc_s"], kind="stable")]
 
@@ -144,6 +147,50 @@ def _first_partner(i: int, obstacles: np.ndarray, motion: list, taken: np.ndarra
         if expansion is not None:
             return j, expansion
     return None
+
+
+def _loose_edge_pair(silhouette: np.void, motion: tuple[float, float] | None,
+                     loose: tuple[np.ndarray, np.ndarray, np.ndarray], settings: ObstacleSettings) -> np.void | None:
+    """The silhouette joined with a column of unclustered vertical-edge vectors beside it, or None.
+
+    When the course passes just outside a plain pole, the pole's edge next to the FOE barely moves in the image: it
+    fires a few events a batch, too few for DBSCAN, yet their flow magnitudes are as good as the far edge's. The
+    column is the densest silhouette_loose_edge_width_px wide strip of unclustered vertical-edge vectors within
+    silhouette_max_gap_px of the silhouette and inside its height. Scattered floor and wall speckle is not a column:
+    it needs at least silhouette_min_vectors vectors, silhouette_loose_edge_min_share of the unclustered ones beside
+    the silhouette, spread over silhouette_loose_edge_min_spread of its height.
+    """
+    if motion is None:
+        return None
+    x_px, y_px, u_px_per_s = loose
+    gap_px = np.maximum(float(silhouette["x_min_px"]) - x_px, x_px - float(silhouette["x_max_px"]))
+    beside = ((y_px >= silhouette["y_min_px"]) & (y_px <= silhouette["y_max_px"])
+              & (gap_px > 0.0) & (gap_px <= settings.silhouette_max_gap_px))
+    if np.count_nonzero(beside) < settings.silhouette_min_vectors:
+        return None
+    xs = np.sort(x_px[beside])
+    in_strip = np.searchsorted(xs, xs + settings.silhouette_loose_edge_width_px, side="right") - np.arange(xs.size)
+    start = int(np.argmax(in_strip))
+    if in_strip[start] < settings.silhouette_min_vectors:
+        return None
+    if in_strip[start] < settings.silhouette_loose_edge_min_share * xs.size:
+        return None
+    column = beside & (x_px >= xs[start]) & (x_px <= xs[start] + settings.silhouette_loose_edge_width_px)
+    y_col = y_px[column]
+    height_px = float(silhouette["y_max_px"]) - float(silhouette["y_min_px"])
+    if float(y_col.max() - y_col.min()) < settings.silhouette_loose_edge_min_spread * height_px:
+        return None
+    column_u_px_per_s = float(np.median(u_px_per_s[column]))
+    if abs(column_u_px_per_s) > settings.silhouette_loose_edge_max_speed_ratio * abs(motion[1]):
+        return None  # a column that fast is another edge (which would form a cluster of its own), not the slow one
+    expansion = pair_expansion(motion, (float(x_px[column].mean()), column_u_px_per_s))
+    if expansion is None:
+        return None
+    edge = np.zeros((), dtype=OBSTACLE_DTYPE)[()]
+    edge["x_min_px"], edge["x_max_px"] = x_px[column].min(), x_px[column].max()
+    edge["y_min_px"], edge["y_max_px"] = y_col.min(), y_col.max()
+    edge["size"] = np.count_nonzero(column)
+    return _pair(silhouette, edge, expansion)
 
 
 def _pair(a: np.void, b: np.void, expansion: tuple[float, float]) -> np.void:

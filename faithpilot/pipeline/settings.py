@@ -12,7 +12,7 @@ from faithpilot.settings_base import Section
 class NoiseSettings(Section):
     #: Per-pixel refractory period across both polarities, µs: an event closer than this to the pixel's last
     #: accepted event is dropped. 0 disables it. Reference: 200 000 µs.
-    refractory_us: int = Field(10_000, ge=0, le=1_000_000)
+    refractory_us: int = Field(1_000, ge=0, le=1_000_000)
     #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
     #: 0 disables the filter. Reference: none (the authors had no such filter).
     background_window_us: int = Field(5_000, ge=0, le=1_000_000)
@@ -40,6 +40,11 @@ class FlowSettings(Section):
     #: Degenerate-patch cut: the determinant of the fit points' centred position scatter (Sxx*Syy - Sxy^2) must reach
     #: this, px^4. Reference: 1e-8 in normalised units^4, i.e. x f^4 (f ~ 212.6 px, f^4 ~ 2.0e9) ~ 20 px^4.
     min_determinant_px4: float = Field(20.0, ge=0.0, le=1e6)
+    #: An event within burst_sweeps times the pixel's last fitted crossing time (1 / speed) of its previous
+    #: same-polarity event, and within burst_gap_us, µs, is a repeat of the same edge crossing (bursts chain): it is
+    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables. Reference: none.
+    burst_gap_us: int = Field(15_000, ge=0, le=1_000_000)
+    burst_sweeps: float = Field(2.0, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
     def _check_points_fit_in_patch(self):
@@ -165,6 +170,17 @@ class ObstacleSettings(Section):
     #: ... each has at least this many vectors on a vertical edge (|u| > 2 |v|), and the two edges' motions are an
     #: expansion (pipeline.obstacles.pair_expansion).
     silhouette_min_vectors: int = Field(5, ge=1, le=10_000)
+    #: A silhouette with no partner cluster may pair with a column of unclustered vertical-edge vectors beside it:
+    #: the pole's slow edge next to the FOE (pipeline.obstacles._loose_edge_pair). Reference: none.
+    silhouette_loose_edges: bool = True
+    #: Width of that column, px.
+    silhouette_loose_edge_width_px: float = Field(6.0, gt=0.0, le=100.0)
+    #: ... holding at least this fraction of the unclustered vertical-edge vectors beside the silhouette ...
+    silhouette_loose_edge_min_share: float = Field(0.5, ge=0.0, le=1.0)
+    #: ... spanning at least this fraction of the silhouette's height, and moving at most this fraction of the
+    #: silhouette's horizontal speed (the edge next to the FOE is the slow one).
+    silhouette_loose_edge_min_spread: float = Field(0.2, ge=0.0, le=1.0)
+    silhouette_loose_edge_max_speed_ratio: float = Field(0.1, ge=0.0, le=1.0)
 
 
 class DecisionSettings(Section):
@@ -186,6 +202,9 @@ class DecisionSettings(Section):
     silhouette_window_batches: int = Field(15, ge=1, le=1000)
     #: A silhouette pair's FOE x must lie within this of the x range of FAITH's feasible region (when it has one), px.
     silhouette_region_tolerance_px: float = Field(10.0, ge=0.0, le=1000.0)
+    #: No collision until the event stream has run this long since it started, or resumed after a gap this long, ms:
+    #: the time surfaces start empty, and their first flow overstates speeds. Reference: none.
+    warmup_ms: float = Field(200.0, ge=0.0, le=10_000.0)
 
 
 class PipelineSettings(Section):
