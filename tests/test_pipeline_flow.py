@@ -13,6 +13,8 @@ from faithpilot.types import FLOW_DTYPE, empty_events, make_events
 
 CAMERA = CameraModel()
 SETTINGS = FlowSettings()
+#: The burst rule on (off by default: on the textured arena's campaigns it cost near-pass false alarms).
+BURST = FlowSettings(burst_gap_us=15_000)
 
 
 def flow_of(events, settings=SETTINGS, state=None):
@@ -47,13 +49,13 @@ def test_a_high_contrast_edge_that_fires_several_events_per_pixel_is_measured_at
     # contrast thresholds): each pixel is dated by the first of them, as if it had fired once.
     events = moving_edges(CAMERA, np.radians(30.0), speed, int(30.0 / speed * 1e6), jitter_us=20.0, seed=2,
                           events_per_crossing=5)
-    speed_err, angle_err = errors(flow_of(events), np.radians(30.0), speed)
+    speed_err, angle_err = errors(flow_of(events, BURST), np.radians(30.0), speed)
     assert np.median(speed_err) < 0.03 and np.median(angle_err) < 3.0
 
 
 def test_without_the_burst_rule_a_slow_high_contrast_edge_comes_out_too_fast():
     events = moving_edges(CAMERA, np.radians(30.0), 50.0, 600_000, jitter_us=20.0, seed=2, events_per_crossing=5)
-    stamped_by_the_last = flow_of(events, FlowSettings(burst_gap_us=0))
+    stamped_by_the_last = flow_of(events, SETTINGS)
     speed = np.hypot(stamped_by_the_last["u"], stamped_by_the_last["v"])
     assert np.median(speed) > 1.15 * 50.0
 
@@ -62,7 +64,7 @@ def test_the_burst_rule_keeps_a_fast_textures_next_edge():
     # 16 px stripes at 1500 px/s: a pixel's next same-polarity edge comes 10.7 ms after the last, inside
     # burst_gap_us (15 ms) but many sweep times (0.7 ms) later: a new crossing, fitted.
     events = moving_edges(CAMERA, np.radians(30.0), 1500.0, 40_000, jitter_us=5.0, seed=2)
-    flow = flow_of(events)
+    flow = flow_of(events, BURST)
     assert len(flow) > 0.6 * len(events)
     assert np.median(errors(flow, np.radians(30.0), 1500.0)[0]) < 0.03
 

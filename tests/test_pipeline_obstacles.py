@@ -11,6 +11,8 @@ from faithpilot.pipeline.settings import DecisionSettings, ObstacleSettings
 from faithpilot.types import make_flow
 
 JOIN = ObstacleSettings()
+#: Loose-edge pairing on (off by default: see config.toml).
+LOOSE = ObstacleSettings(silhouette_loose_edges=True)
 FX_PX, CX_PX = 213.0, 124.0
 
 
@@ -116,9 +118,9 @@ def _region_foe(x_range_px):
                      low_confidence=False, n_vectors=280, region_px=(x0, x1, 0.0, 120.0))
 
 
-def _fly(foe_for_batch, flow, labels, batches, settings=DecisionSettings()):
+def _fly(foe_for_batch, flow, labels, batches, settings=DecisionSettings(), join=JOIN):
     state = DecisionState()
-    obs = join_silhouettes(obstacles_of(flow, labels, np.ones(labels.size)), flow, labels, JOIN)
+    obs = join_silhouettes(obstacles_of(flow, labels, np.ones(labels.size)), flow, labels, join)
     return [decide(foe_for_batch(k), obs if k in batches else obs[:0], state, settings) for k in range(12)]
 
 
@@ -189,14 +191,15 @@ def test_a_pole_whose_near_edge_is_too_slow_to_cluster_pairs_with_that_edges_loo
     flow, labels, near_x_px = slow_near_edge()
     obs = obstacles_of(flow, labels, np.ones(labels.size))
     assert obs.size == 1 and np.isnan(obs["foe_x_px"][0])  # one silhouette: no partner cluster
-    joined = join_silhouettes(obs, flow, labels, JOIN)
+    assert same(join_silhouettes(obs, flow, labels, JOIN), obs)  # off by default
+    joined = join_silhouettes(obs, flow, labels, LOOSE)
     assert joined.size == 1
     pole = joined[0]
     assert pole["foe_x_px"] == pytest.approx(CX_PX, abs=1e-3)  # 3 cm (3.2 px) right of the near edge
     assert pole["mean_ttc_s"] == pytest.approx(1.3, rel=1e-4)
     assert pole["x_max_px"] == pytest.approx(near_x_px)
     assert pole["size"] == obs["size"][0] + 12
-    decisions = _fly(lambda k: _region_foe((near_x_px - 2.0, 240.0)), flow, labels, batches=set(range(12)))
+    decisions = _fly(lambda k: _region_foe((near_x_px - 2.0, 240.0)), flow, labels, batches=set(range(12)), join=LOOSE)
     assert decisions[2].collision and decisions[2].roll_direction == 1, decisions[2].reason
 
 
@@ -212,10 +215,6 @@ def test_a_pole_whose_near_edge_is_too_slow_to_cluster_pairs_with_that_edges_loo
 def test_a_lone_silhouette_without_a_column_of_loose_vectors_stays_alone(change, why):
     flow, labels, _ = slow_near_edge(**change)
     obs = obstacles_of(flow, labels, np.ones(labels.size))
-    assert same(join_silhouettes(obs, flow, labels, JOIN), obs), why
+    assert same(join_silhouettes(obs, flow, labels, LOOSE), obs), why
 
 
-def test_loose_edges_can_be_switched_off():
-    flow, labels, _ = slow_near_edge()
-    obs = obstacles_of(flow, labels, np.ones(labels.size))
-    assert same(join_silhouettes(obs, flow, labels, ObstacleSettings(silhouette_loose_edges=False)), obs)

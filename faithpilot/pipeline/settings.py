@@ -12,7 +12,7 @@ from faithpilot.settings_base import Section
 class NoiseSettings(Section):
     #: Per-pixel refractory period across both polarities, µs: an event closer than this to the pixel's last
     #: accepted event is dropped. 0 disables it. Reference: 200 000 µs.
-    refractory_us: int = Field(1_000, ge=0, le=1_000_000)
+    refractory_us: int = Field(10_000, ge=0, le=1_000_000)
     #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
     #: 0 disables the filter. Reference: none (the authors had no such filter).
     background_window_us: int = Field(5_000, ge=0, le=1_000_000)
@@ -42,8 +42,8 @@ class FlowSettings(Section):
     min_determinant_px4: float = Field(20.0, ge=0.0, le=1e6)
     #: An event within burst_sweeps times the pixel's last fitted crossing time (1 / speed) of its previous
     #: same-polarity event, and within burst_gap_us, µs, is a repeat of the same edge crossing (bursts chain): it is
-    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables. Reference: none.
-    burst_gap_us: int = Field(15_000, ge=0, le=1_000_000)
+    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables (the default; config.toml says why).
+    burst_gap_us: int = Field(0, ge=0, le=1_000_000)
     burst_sweeps: float = Field(2.0, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
@@ -171,8 +171,8 @@ class ObstacleSettings(Section):
     #: expansion (pipeline.obstacles.pair_expansion).
     silhouette_min_vectors: int = Field(5, ge=1, le=10_000)
     #: A silhouette with no partner cluster may pair with a column of unclustered vertical-edge vectors beside it:
-    #: the pole's slow edge next to the FOE (pipeline.obstacles._loose_edge_pair). Reference: none.
-    silhouette_loose_edges: bool = True
+    #: the pole's slow edge next to the FOE (pipeline.obstacles._loose_edge_pair). Off by default (config.toml).
+    silhouette_loose_edges: bool = False
     #: Width of that column, px.
     silhouette_loose_edge_width_px: float = Field(6.0, gt=0.0, le=100.0)
     #: ... holding at least this fraction of the unclustered vertical-edge vectors beside the silhouette ...
