@@ -192,7 +192,8 @@ def _normal_flow_kernel(
         speed = 1e6 / np.sqrt(g2)
         if speed > max_speed or speed < min_speed:
             continue
-        sweep_us[ch, xi, yi] = 1e6 / speed
+        if burst_gap_us > 0:
+            sweep_us[ch, xi, yi] = 1e6 / speed
         out_t[count] = t
         out_x[count] = cx
         out_y[count] = cy

@@ -116,8 +116,10 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
         if _is_silhouette(ob, settings.silhouette_max_aspect) else None
         for ob in obstacles
     ]
-    unclustered = labels_edge < 0
-    loose = (x_edge[unclustered], flow["y"][on_vertical_edge][unclustered].astype(np.float64), u_edge[unclustered])
+    loose = None
+    if settings.silhouette_loose_edges:
+        unclustered = labels_edge < 0
+        loose = (x_edge[unclustered], flow["y"][on_vertical_edge][unclustered].astype(np.float64), u_edge[unclustered])
     taken = np.zeros(obstacles.size, dtype=bool)
     out = []
     for i, seed in enumerate(obstacles):
@@ -129,7 +131,7 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
             taken[j] = True
             out.append(_pair(seed, obstacles[j], expansion))
             continue
-        loose_pair = _loose_edge_pair(seed, motion[i], loose, settings) if settings.silhouette_loose_edges else None
+        loose_pair = None if loose is None else _loose_edge_pair(seed, motion[i], loose, settings)
         out.append(seed if loose_pair is None else loose_pair)
     result = np.array(out, dtype=OBSTACLE_DTYPE)
     return result[np.argsort(result["mean_ttc_s"], kind="stable")]
