@@ -10,9 +10,9 @@ Differences from the authors' dvs_of (faith_reference.md §1.2), each on purpose
 - the SAE is explicitly initialised (NEVER_US = "no event yet"), and border pixels use the part of their patch that
   lies on the sensor instead of being rejected;
 - with the burst rule on (burst_gap_us > 0; off by default, config.toml says why), the SAE dates a pixel by the
-  *first* event of a burst: a high-contrast edge fires several same-polarity events
-  while it sweeps one pixel, and stamping the pixel with the last of them flattens the time surface across the edge
-  (a 50 px/s edge came out up to 2.6x too fast on the simulated plain pole). An event soon after the pixel's
+  *first* event of a burst: a high-contrast edge fires several same-polarity events while it sweeps one pixel, and
+  stamping the pixel with the last of them flattens the time surface across the edge (a 50 px/s edge came out up to
+  2.6x too fast on the simulated plain pole). An event soon after the pixel's
   previous same-polarity event (chained: each repeat extends the burst) is a repeat: no fit, no stamp. "Soon" is
   burst_sweeps times the time the pixel's last fitted edge took to cross one pixel, at most burst_gap_us (and
   burst_gap_us before the pixel has a fit), so a fast texture's next edge is not taken for a repeat.
@@ -210,18 +210,13 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     Each event is fitted on its own polarity's SAE. Events outside the sensor are dropped (flow.out_of_range), as
     are events older than their pixel's stored time (flow.out_of_order)."""
     t_us, x, y, p = event_columns(events, "normal_flow")
-    for name in ("sae_us", "seen_us"):
-        check_time_map(getattr(state, name), 3, "normal_flow", f"FlowState.{name}")
+    for name, dtype in (("sae_us", np.int64), ("seen_us", np.int64), ("sweep_us", np.float64)):
+        check_time_map(getattr(state, name), 3, "normal_flow", f"FlowState.{name}", dtype)
         if getattr(state, name).shape != (2, camera.width_px, camera.height_px):
             raise ValueError(
                 f"normal_flow: FlowState.{name} has shape {getattr(state, name).shape}, the camera needs "
                 f"(2, {camera.width_px}, {camera.height_px})"
             )
-    sweep = state.sweep_us
-    if not (isinstance(sweep, np.ndarray) and sweep.dtype == np.float64 and sweep.shape == state.sae_us.shape
-            and sweep.flags.c_contiguous and sweep.flags.writeable):
-        raise ValueError("normal_flow: FlowState.sweep_us must be a writable C-contiguous float64 array shaped like "
-                         "sae_us; build it with create()")
     ux_px, uy_px = camera.undistortion_table_px
     n = t_us.shape[0]
     out_t = np.empty(n, dtype=np.int64)

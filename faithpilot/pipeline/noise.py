@@ -41,10 +41,12 @@ def event_columns(events: np.ndarray, stage: str) -> tuple[np.ndarray, np.ndarra
     )
 
 
-def check_time_map(array: np.ndarray, ndim: int, stage: str, name: str) -> None:
-    """A persistent per-pixel time map must be a writable C-contiguous int64 array of the expected rank."""
-    if not isinstance(array, np.ndarray) or array.dtype != np.int64 or array.ndim != ndim:
-        raise ValueError(f"{stage}: {name} must be an int64 array with {ndim} dimensions; build it with create()")
+def check_time_map(array: np.ndarray, ndim: int, stage: str, name: str, dtype=np.int64) -> None:
+    """A persistent per-pixel map must be a writable C-contiguous array of its dtype (int64 times by default) and
+    the expected rank."""
+    if not isinstance(array, np.ndarray) or array.dtype != dtype or array.ndim != ndim:
+        raise ValueError(f"{stage}: {name} must be a {np.dtype(dtype)} array with {ndim} dimensions; build it with "
+                         "create()")
     if not (array.flags.c_contiguous and array.flags.writeable):
         raise ValueError(f"{stage}: {name} must be writable and C-contiguous; build it with create()")
 

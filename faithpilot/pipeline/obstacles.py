@@ -105,7 +105,8 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     magnitudes (the per-vector TTCs assume FAITH's FOE, which the two edges alone may not bound). Wide clusters (a
     textured surface) are never joined. obstacles is detect_obstacles(flow, ..., labels).
     """
-    if not settings.join_silhouettes or obstacles.size == 0:
+    # One obstacle has no partner cluster; only a loose column could join it.
+    if not settings.join_silhouettes or obstacles.size < (1 if settings.silhouette_loose_edges else 2):
         return obstacles
     u = flow["u"].astype(np.float64)
     on_vertical_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
@@ -173,9 +174,7 @@ def _loose_edge_pair(silhouette: np.void, motion: tuple[float, float] | None,
     xs = np.sort(x_px[beside])
     in_strip = np.searchsorted(xs, xs + settings.silhouette_loose_edge_width_px, side="right") - np.arange(xs.size)
     start = int(np.argmax(in_strip))
-    if in_strip[start] < settings.silhouette_min_vectors:
-        return None
-    if in_strip[start] < settings.silhouette_loose_edge_min_share * xs.size:
+    if in_strip[start] < max(settings.silhouette_min_vectors, settings.silhouette_loose_edge_min_share * xs.size):
         return None
     column = beside & (x_px >= xs[start]) & (x_px <= xs[start] + settings.silhouette_loose_edge_width_px)
     y_col = y_px[column]
