@@ -52,6 +52,13 @@ class CameraModel:
         scale = np.divide(r, rd, out=np.ones_like(rd), where=rd > 1e-12)
         return xd * scale, yd * scale
 
+    def inner_x_range_px(self, border_columns: int) -> tuple[float, float]:
+        """The undistorted x range (px) that lies, in every row, more than border_columns sensor columns inside the
+        sensor's left and right edges."""
+        ux_px = self.undistortion_table_px[0]
+        border = min(max(border_columns, 0), (self.width_px - 1) // 2)
+        return float(ux_px[border].max()), float(ux_px[self.width_px - 1 - border].min())
+
     @cached_property
     def undistortion_table_px(self) -> tuple[np.ndarray, np.ndarray]:
         """float32 tables [width, height] (indexed [x, y]) of each raw pixel's undistorted pixel position."""

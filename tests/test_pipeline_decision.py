@@ -9,8 +9,10 @@ from faithpilot.pipeline.foe import FoeResult
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE
 from faithpilot.pipeline.settings import DecisionSettings
 
-#: The table exercises the "ttc" roll rule (the reference's); the default "foe_side" has its own tests below.
-SETTINGS = DecisionSettings(box_margin=0.5, ttc_threshold_s=2.5, consecutive_batches=2, roll_rule="ttc")
+#: The table exercises the "ttc" roll rule (the reference's); the default "foe_side" has its own tests below. The
+#: margins are half the box, uncapped (the cap has its own test below).
+SETTINGS = DecisionSettings(box_margin=0.5, box_margin_max_px=1000.0, ttc_threshold_s=2.5, consecutive_batches=2,
+                            roll_rule="ttc")
 
 
 def foe(x=120.0, y=90.0, n=500, low=False, bounded=True):
@@ -19,7 +21,7 @@ def foe(x=120.0, y=90.0, n=500, low=False, bounded=True):
 
 
 def ob(label, x0, x1, y0, y1, ttc, size=50):
-    return (label, x0, x1, y0, y1, ttc, size, np.nan)
+    return (label, x0, x1, y0, y1, ttc, size, np.nan, np.nan, np.nan)
 
 
 def obstacles(*rows):
@@ -125,7 +127,8 @@ _num = st.floats(allow_nan=True, allow_infinity=True)
 
 @hsettings(max_examples=200, deadline=None)
 @given(
-    rows=st.lists(st.tuples(st.integers(0, 5), _num, _num, _num, _num, _num, st.integers(0, 100), _num), max_size=5),
+    rows=st.lists(st.tuples(st.integers(0, 5), _num, _num, _num, _num, _num, st.integers(0, 100), _num, _num, _num),
+                  max_size=5),
     fx=_num,
     fy=_num,
     n=st.integers(0, 3),
@@ -195,3 +198,36 @@ def test_region_test_judges_a_bounded_confident_foe_by_its_point():
     outside = FoeResult(150.0, 90.0, score=0.9, bounded=True, side=None, method="faith", low_confidence=False,
                         n_vectors=500, region_px=(110.0, 150.0, 80.0, 100.0))
     assert "outside" in decide(outside, obstacles(POLE, WALL_RIGHT), DecisionState(), one).reason
+
+
+def test_a_wide_clusters_margin_is_capped_in_pixels():
+    # A wall seen obliquely: 90 px wide, so half its width would widen it by 45 px; the FOE 25 px left of it is
+    # the vehicle's course past it, not into it. A thin pole's margin (15 px for 30 px) is unchanged by the cap.
+    wall = obstacles(ob(0, 160, 250, -15, 100, 2.2))
+    uncapped = DecisionSettings(box_margin=0.5, consecutive_batches=1, box_margin_max_px=1000.0)
+    capped = DecisionSettings(box_margin=0.5, consecutive_batches=1, box_margin_max_px=20.0)
+    assert decide(foe(x=135.0, y=60.0), wall, DecisionState(), uncapped).collision
+    refused = decide(foe(x=135.0, y=60.0), wall, DecisionState(), capped)
+    assert not refused.collision and "outside" in refused.reason
+    assert decide(foe(x=141.0, y=60.0), wall, DecisionState(), capped).collision  # 19 px out: inside the cap
+    pole = obstacles(POLE)
+    for x_px, hit in ((85.0, True), (84.0, False)):
+        assert decide(foe(x=x_px), pole, DecisionState(), capped).collision is hit
+
+
+@pytest.mark.parametrize(
+    "fit_foe_x_px, fit_ttc_s, hit, why",
+    [
+        (np.nan, np.nan, True, "no fit (too few vertical edges): FAITH's FOE and the mean TTC decide"),
+        (150.0, 1.9, True, "its own FOE 10 px beside it, inside the margin"),
+        (124.0, 1.9, False, "its own FOE 36 px beside it: the course passes it"),
+        (150.0, 3.2, False, "its own TTC above the threshold"),
+        (np.nan, np.inf, False, "its vertical edges do not expand"),
+    ],
+)
+def test_a_clusters_own_expansion_overrules_a_biased_faith_foe(fit_foe_x_px, fit_ttc_s, hit, why):
+    # Wall texture beside the course, its per-vector TTCs (2.2 s) shortened by FAITH's FOE biased towards it.
+    wall = np.array([(0, 160, 250, -15, 100, 2.2, 50, np.nan, fit_foe_x_px, fit_ttc_s)], dtype=OBSTACLE_DTYPE)
+    settings = DecisionSettings(consecutive_batches=1, box_margin_max_px=20.0)
+    decision = decide(foe(x=148.0, y=60.0), wall, DecisionState(), settings)
+    assert decision.collision is hit, (why, decision.reason)

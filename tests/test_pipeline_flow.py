@@ -13,8 +13,9 @@ from faithpilot.types import FLOW_DTYPE, empty_events, make_events
 
 CAMERA = CameraModel()
 SETTINGS = FlowSettings()
-#: The burst rule on (off by default: on the textured arena's campaigns it cost near-pass false alarms).
+#: The burst rule on (the default), and off.
 BURST = FlowSettings(burst_gap_us=15_000)
+NO_BURST = FlowSettings(burst_gap_us=0)
 
 
 def flow_of(events, settings=SETTINGS, state=None):
@@ -55,7 +56,7 @@ def test_a_high_contrast_edge_that_fires_several_events_per_pixel_is_measured_at
 
 def test_without_the_burst_rule_a_slow_high_contrast_edge_comes_out_too_fast():
     events = moving_edges(CAMERA, np.radians(30.0), 50.0, 600_000, jitter_us=20.0, seed=2, events_per_crossing=5)
-    stamped_by_the_last = flow_of(events, SETTINGS)
+    stamped_by_the_last = flow_of(events, NO_BURST)
     speed = np.hypot(stamped_by_the_last["u"], stamped_by_the_last["v"])
     assert np.median(speed) > 1.15 * 50.0
 

@@ -4,15 +4,19 @@ edges, and the decision it feeds; against the analytic flow of a translating cam
 import numpy as np
 import pytest
 
+from faithpilot.camera import CameraModel
+from faithpilot.config import FaithpilotConfig
 from faithpilot.pipeline.decision import DecisionState, decide
 from faithpilot.pipeline.foe import FoeResult
-from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles, join_silhouettes, pair_expansion
+from faithpilot.pipeline.obstacles import (OBSTACLE_DTYPE, detect_obstacles, fit_cluster_expansions, fit_expansion,
+                                          join_silhouettes, pair_expansion)
 from faithpilot.pipeline.settings import DecisionSettings, ObstacleSettings
 from faithpilot.types import make_flow
 
 JOIN = ObstacleSettings()
-#: Loose-edge pairing on (off by default: see config.toml).
+#: Loose-edge pairing on (the default), and off.
 LOOSE = ObstacleSettings(silhouette_loose_edges=True)
+NO_LOOSE = ObstacleSettings(silhouette_loose_edges=False)
 FX_PX, CX_PX = 213.0, 124.0
 
 
@@ -191,7 +195,7 @@ def test_a_pole_whose_near_edge_is_too_slow_to_cluster_pairs_with_that_edges_loo
     flow, labels, near_x_px = slow_near_edge()
     obs = obstacles_of(flow, labels, np.ones(labels.size))
     assert obs.size == 1 and np.isnan(obs["foe_x_px"][0])  # one silhouette: no partner cluster
-    assert same(join_silhouettes(obs, flow, labels, JOIN), obs)  # off by default
+    assert same(join_silhouettes(obs, flow, labels, NO_LOOSE), obs)
     joined = join_silhouettes(obs, flow, labels, LOOSE)
     assert joined.size == 1
     pole = joined[0]
@@ -218,3 +222,63 @@ def test_a_lone_silhouette_without_a_column_of_loose_vectors_stays_alone(change,
     assert same(join_silhouettes(obs, flow, labels, LOOSE), obs), why
 
 
+
+
+def test_a_silhouette_at_the_border_of_the_view_pairs_with_nothing():
+    # The pole's left edge 4 px inside the view's border: it may be a wider obstacle's inner edge, the outer one
+    # out of view, so it is no evidence of a pole between it and its partner.
+    flow, labels = pole_edges(CX_PX, 1.3, 2.0, -1.1, -0.6)
+    obs = obstacles_of(flow, labels, np.ones(labels.size))
+    left_px = float(obs["x_min_px"].min())
+    assert join_silhouettes(obs, flow, labels, JOIN).size == 1
+    assert same(join_silhouettes(obs, flow, labels, JOIN, view_x_px=(left_px + 4.0, 1000.0)), obs)
+    assert join_silhouettes(obs, flow, labels, JOIN, view_x_px=(left_px, 1000.0)).size == 1
+
+
+def test_the_inner_view_lies_inside_the_sensor_in_every_row():
+    camera = CameraModel.from_settings(FaithpilotConfig().camera)
+    ux_px = camera.undistortion_table_px[0]
+    lo_px, hi_px = camera.inner_x_range_px(3)
+    assert ux_px[3].max() == lo_px and ux_px[camera.width_px - 4].min() == hi_px
+    assert ux_px[:3].max() < lo_px < hi_px < ux_px[-3:].min()  # barrel distortion: the columns bow outwards
+    assert camera.inner_x_range_px(0) == (ux_px[0].max(), ux_px[-1].min())
+
+
+def textured_patch(foe_x_px, ttc_s, x_range_px, n=300, outlier_share=0.1, seed=3):
+    """Vertical-edge flow of a textured surface at one depth (u = (x - x_foe) / TTC, v = 0), a share of the vectors
+    replaced by flow outliers."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(*x_range_px, n)
+    u = (x - foe_x_px) / ttc_s
+    bad = rng.random(n) < outlier_share
+    u[bad] = rng.normal(0.0, 100.0, int(bad.sum()))
+    return make_flow(x=x, y=rng.uniform(0.0, 180.0, n), u=u, v=np.zeros(n))
+
+
+@pytest.mark.parametrize("foe_x_px", [124.0, 60.0, 260.0])  # inside the patch; left of it; right of it
+def test_fit_expansion_recovers_the_foe_and_ttc_of_a_textured_patch_through_outliers(foe_x_px):
+    flow = textured_patch(foe_x_px, 1.7, (100.0, 150.0))
+    got = fit_expansion(flow["x"].astype(float), flow["u"].astype(float), 10)
+    assert got == pytest.approx((foe_x_px, 1.7), rel=2e-3)  # 0.5 px at 260: 110 px beyond the patch
+
+
+def test_fit_expansion_reports_no_approach_and_refuses_too_few_vectors():
+    x = np.linspace(100.0, 150.0, 40)
+    assert fit_expansion(x, -(x - 124.0) / 1.7, 10)[1] == np.inf  # contracting: moving away
+    assert fit_expansion(x, np.full(x.size, 30.0), 10)[1] == np.inf  # a translating pattern
+    assert fit_expansion(x[:9], (x[:9] - 124.0) / 1.7, 10) is None
+    assert fit_expansion(np.full(20, 120.0), np.linspace(-5.0, 5.0, 20), 10) is None  # one x: no baseline
+
+
+def test_fit_cluster_expansions_fits_clusters_but_not_silhouette_pairs():
+    pole_flow, pole_labels = pole_edges(CX_PX, 1.3, 2.0, 0.1, 0.6)
+    patch = textured_patch(CX_PX, 3.0, (170.0, 230.0))
+    flow = np.concatenate([pole_flow, patch])
+    labels = np.r_[pole_labels, np.full(patch.size, 5)]
+    fit = ObstacleSettings(fit_cluster_expansion=True)
+    obs = join_silhouettes(obstacles_of(flow, labels, np.ones(labels.size)), flow, labels, fit)
+    assert same(fit_cluster_expansions(obs, flow, labels, ObstacleSettings(fit_cluster_expansion=False)), obs)
+    fitted = fit_cluster_expansions(obs, flow, labels, fit)
+    pair, wall = fitted[np.isfinite(fitted["foe_x_px"])], fitted[fitted["label"] == 5]
+    assert pair.size == 1 and np.isnan(pair["fit_ttc_s"][0])
+    assert (wall["fit_foe_x_px"][0], wall["fit_ttc_s"][0]) == pytest.approx((CX_PX, 3.0), rel=1e-3)

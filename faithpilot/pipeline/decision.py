@@ -1,7 +1,9 @@
 """The avoidance decision: is the vehicle heading into the most urgent obstacle, and which way to roll.
 
 Collision: the FOE lies inside the priority obstacle's box widened by box_margin·width (x) and box_margin·height (y)
-on each side, and that box's mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row. Any batch
+on each side, each at most box_margin_max_px (the margin is the vehicle's half-width beside a pole; half the width of
+a wall seen obliquely held the FOE of near passes), and that box's mean TTC is under ttc_threshold_s, for
+consecutive_batches batches in a row. Any batch
 that fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5;
 "consecutive" here means consecutive). What "the FOE lies inside" means is hit_test:
 - "region" (default): a bounded, confident FOE (not low confidence) by its point; any other by its region: the whole
@@ -76,26 +78,28 @@ def _centre_x_px(ob: np.void) -> float:
     return 0.5 * (float(ob["x_min_px"]) + float(ob["x_max_px"]))
 
 
-def _within_widened(value_px: float, lo_px: float, hi_px: float, box_margin: float) -> bool:
-    """Whether value lies in [lo, hi] widened by box_margin times its length on each side."""
-    pad_px = box_margin * (float(hi_px) - float(lo_px))
+def _within_widened(value_px: float, lo_px: float, hi_px: float, box_margin: float, max_pad_px: float = math.inf) -> bool:
+    """Whether value lies in [lo, hi] widened by box_margin times its length, at most max_pad_px, on each side."""
+    pad_px = min(box_margin * (float(hi_px) - float(lo_px)), max_pad_px)
     return float(lo_px) - pad_px <= value_px <= float(hi_px) + pad_px
 
 
-def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float) -> bool:
-    """Whether the FOE lies in the obstacle's box widened by box_margin times its width / height on each side."""
-    return (_within_widened(foe_x_px, ob["x_min_px"], ob["x_max_px"], box_margin)
-            and _within_widened(foe_y_px, ob["y_min_px"], ob["y_max_px"], box_margin))
+def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float, max_pad_px: float = math.inf) -> bool:
+    """Whether the FOE lies in the obstacle's box widened by box_margin times its width / height (at most
+    max_pad_px) on each side."""
+    return (_within_widened(foe_x_px, ob["x_min_px"], ob["x_max_px"], box_margin, max_pad_px)
+            and _within_widened(foe_y_px, ob["y_min_px"], ob["y_max_px"], box_margin, max_pad_px))
 
 
 def _bounded_and_confident(foe: "FoeResult") -> bool:
     return foe.bounded and not foe.low_confidence
 
 
-def region_in_box(region_px: tuple[float, float, float, float], ob: np.void, box_margin: float) -> bool:
+def region_in_box(region_px: tuple[float, float, float, float], ob: np.void, box_margin: float,
+                  max_pad_px: float = math.inf) -> bool:
     """Whether the whole region (x_min, x_max, y_min, y_max) lies in the obstacle's widened box."""
     x_min, x_max, y_min, y_max = region_px
-    return foe_in_box(x_min, y_min, ob, box_margin) and foe_in_box(x_max, y_max, ob, box_margin)
+    return foe_in_box(x_min, y_min, ob, box_margin, max_pad_px) and foe_in_box(x_max, y_max, ob, box_margin, max_pad_px)
 
 
 def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
@@ -197,16 +201,26 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
     if settings.hit_test == "region" and foe.region_px is not None and not bounded_point:
         x0, x1, y0, y1 = foe.region_px
         foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
-        if not region_in_box(foe.region_px, priority, settings.box_margin):
+        if not region_in_box(foe.region_px, priority, settings.box_margin, settings.box_margin_max_px):
             return clear(f"{foe_text} not inside the widened box of {box_text}", priority)
     else:
         if settings.hit_test != "point" and not bounded_point:
             why = "low confidence" if foe.low_confidence else f"unbounded ({foe.side})"
             return clear(f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px {why}: no evidence of a course", priority)
-        if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin):
+        if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin, settings.box_margin_max_px):
             return clear(f"{foe_text} outside the widened box of {box_text}", priority)
     if ttc_s >= settings.ttc_threshold_s:
         return clear(f"{foe_text} inside {box_text}, but TTC >= {settings.ttc_threshold_s:.2f} s", priority)
+    fit_ttc_s = float(priority["fit_ttc_s"])
+    if not math.isnan(fit_ttc_s):
+        fit_foe_x_px = float(priority["fit_foe_x_px"])
+        fit_text = f"its own expansion (FOE x {fit_foe_x_px:.0f} px, TTC {fit_ttc_s:.2f} s)"
+        if not fit_ttc_s < settings.ttc_threshold_s:
+            return clear(f"{foe_text} inside {box_text}, but {fit_text} is no approach within "
+                         f"{settings.ttc_threshold_s:.2f} s", priority)
+        if not _within_widened(fit_foe_x_px, priority["x_min_px"], priority["x_max_px"], settings.box_margin,
+                               settings.box_margin_max_px):
+            return clear(f"{foe_text} inside {box_text}, but {fit_text} passes it", priority)
 
     state.consecutive += 1
     roll, why = roll_from_foe_side(foe.x_px, priority) if settings.roll_rule == "foe_side" else choose_roll(obstacles)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from faithpilot.pipeline.settings import ObstacleSettings
@@ -19,6 +21,10 @@ OBSTACLE_DTYPE = np.dtype(
         #: The FOE's x located by the flow magnitudes of a plain obstacle's two silhouettes (join_silhouettes), px;
         #: NaN for every other obstacle.
         ("foe_x_px", np.float64),
+        #: Any other obstacle's own FOE x, px, and TTC, s, fitted to the flow magnitudes of its vertical edges
+        #: (fit_expansion; TTC +inf when they do not expand); NaN when not fitted or too few vectors.
+        ("fit_foe_x_px", np.float64),
+        ("fit_ttc_s", np.float64),
     ]
 )
 
@@ -57,7 +63,7 @@ def detect_obstacles(flow: np.ndarray, ttc_s: np.ndarray, labels: np.ndarray) ->
     out["y_max_px"] = np.maximum.reduceat(y, starts)
     out["size"] = np.diff(np.r_[starts, lab.size])
     out["mean_ttc_s"] = np.where(n_finite > 0, ttc_sum / np.maximum(n_finite, 1), np.nan)
-    out["foe_x_px"] = np.nan
+    out["foe_x_px"] = out["fit_foe_x_px"] = out["fit_ttc_s"] = np.nan
     # argsort puts NaN last.
     return out[np.argsort(out["mean_ttc_s"], kind="stable")]
 
@@ -95,7 +101,59 @@ def pair_expansion(a: tuple[float, float], b: tuple[float, float]) -> tuple[floa
     return x1 - u1 / rate_per_s, 1.0 / rate_per_s
 
 
-def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray, settings: ObstacleSettings) -> np.ndarray:
+def _vertical_edge_vectors(flow: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x px, y px, u px/s, label) of the vectors on vertical edges, |u| > 2 |v|: their normal flow is the
+    horizontal flow, whose magnitude locates the FOE in x."""
+    u = flow["u"].astype(np.float64)
+    on_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
+    return (flow["x"][on_edge].astype(np.float64), flow["y"][on_edge].astype(np.float64), u[on_edge],
+            labels[on_edge])
+
+
+def fit_expansion(x_px: np.ndarray, u_px_per_s: np.ndarray, min_vectors: int) -> tuple[float, float] | None:
+    """(FOE x px, TTC s) of vertical edges at one depth from their x (px) and horizontal flow (px/s); (NaN, +inf)
+    if they do not expand; None with fewer than min_vectors.
+
+    A least-squares line u = (x - x_foe) / TTC, refitted twice without the vectors more than three robust standard
+    deviations off the last fit (flow outliers, a few vectors of other things). pair_expansion for a whole cluster:
+    its FOE comes from the flow magnitudes, not from FAITH's half-planes.
+    """
+    if x_px.size < max(min_vectors, 2):
+        return None
+    design = np.column_stack((x_px, np.ones_like(x_px)))
+    kept = np.ones(x_px.size, dtype=bool)
+    for refit in range(3):
+        if refit:
+            residual = np.abs(u_px_per_s - (rate_per_s * x_px + offset_px_per_s))
+            kept = residual <= 3.0 * 1.4826 * np.median(residual[kept]) + 1e-9
+        if np.count_nonzero(kept) < 2 or np.ptp(x_px[kept]) == 0.0:
+            return None
+        (rate_per_s, offset_px_per_s), *_ = np.linalg.lstsq(design[kept], u_px_per_s[kept], rcond=None)
+    if not rate_per_s > 1e-6:  # a TTC beyond 10^6 s is no approach
+        return math.nan, math.inf
+    return -offset_px_per_s / rate_per_s, 1.0 / rate_per_s
+
+
+def fit_cluster_expansions(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray,
+                           settings: ObstacleSettings) -> np.ndarray:
+    """obstacles with fit_foe_x_px / fit_ttc_s filled in (fit_expansion over each cluster's vectors on vertical
+    edges, |u| > 2 |v|) for every obstacle that is not a silhouette pair; a copy, order kept."""
+    out = obstacles.copy()
+    if not settings.fit_cluster_expansion or out.size == 0:
+        return out
+    x_edge, _, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
+    for ob in out:
+        if math.isfinite(float(ob["foe_x_px"])):
+            continue
+        member = labels_edge == ob["label"]
+        fit = fit_expansion(x_edge[member], u_edge[member], settings.fit_min_vectors)
+        if fit is not None:
+            ob["fit_foe_x_px"], ob["fit_ttc_s"] = fit
+    return out
+
+
+def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray, settings: ObstacleSettings,
+                     view_x_px: tuple[float, float] = (-math.inf, math.inf)) -> np.ndarray:
     """Join the two silhouettes of each plain upright obstacle into one obstacle; priority order kept.
 
     A silhouette is a thin, upright box. Taken in priority order, each silhouette not yet joined pairs with the first
@@ -108,10 +166,7 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     # One obstacle has no partner cluster; only a loose column could join it.
     if not settings.join_silhouettes or obstacles.size < (1 if settings.silhouette_loose_edges else 2):
         return obstacles
-    u = flow["u"].astype(np.float64)
-    on_vertical_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
-    x_edge, u_edge = flow["x"][on_vertical_edge].astype(np.float64), u[on_vertical_edge]
-    labels_edge = labels[on_vertical_edge]
+    x_edge, y_edge, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
     motion = [
         _edge_motion(x_edge, u_edge, labels_edge, int(ob["label"]), settings.silhouette_min_vectors)
         if _is_silhouette(ob, settings.silhouette_max_aspect) else None
@@ -120,7 +175,10 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     loose = None
     if settings.silhouette_loose_edges:
         unclustered = labels_edge < 0
-        loose = (x_edge[unclustered], flow["y"][on_vertical_edge][unclustered].astype(np.float64), u_edge[unclustered])
+        loose = (x_edge[unclustered], y_edge[unclustered], u_edge[unclustered])
+    # At the border of the view a silhouette may be an obstacle's inner edge with its outer edge out of view; a
+    # partner beside it would then be some other, farther thing, and the two no obstacle.
+    motion = [m if m is not None and _inside(ob, view_x_px) else None for m, ob in zip(motion, obstacles)]
     taken = np.zeros(obstacles.size, dtype=bool)
     out = []
     for i, seed in enumerate(obstacles):
@@ -202,6 +260,10 @@ def _pair(a: np.void, b: np.void, expansion: tuple[float, float]) -> np.void:
     joined["size"] += b["size"]
     joined["foe_x_px"], joined["mean_ttc_s"] = expansion
     return joined
+
+
+def _inside(ob: np.void, view_x_px: tuple[float, float]) -> bool:
+    return view_x_px[0] <= float(ob["x_min_px"]) and float(ob["x_max_px"]) <= view_x_px[1]
 
 
 def _side_by_side(a: np.void, b: np.void, settings: ObstacleSettings) -> bool:

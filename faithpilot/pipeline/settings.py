@@ -12,7 +12,7 @@ from faithpilot.settings_base import Section
 class NoiseSettings(Section):
     #: Per-pixel refractory period across both polarities, µs: an event closer than this to the pixel's last
     #: accepted event is dropped. 0 disables it. Reference: 200 000 µs.
-    refractory_us: int = Field(10_000, ge=0, le=1_000_000)
+    refractory_us: int = Field(1_000, ge=0, le=1_000_000)
     #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
     #: 0 disables the filter. Reference: none (the authors had no such filter).
     background_window_us: int = Field(5_000, ge=0, le=1_000_000)
@@ -42,8 +42,8 @@ class FlowSettings(Section):
     min_determinant_px4: float = Field(20.0, ge=0.0, le=1e6)
     #: An event within burst_sweeps times the pixel's last fitted crossing time (1 / speed) of its previous
     #: same-polarity event, and within burst_gap_us, µs, is a repeat of the same edge crossing (bursts chain): it is
-    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables (the default; config.toml says why).
-    burst_gap_us: int = Field(0, ge=0, le=1_000_000)
+    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables.
+    burst_gap_us: int = Field(15_000, ge=0, le=1_000_000)
     burst_sweeps: float = Field(2.0, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
@@ -170,9 +170,16 @@ class ObstacleSettings(Section):
     #: ... each has at least this many vectors on a vertical edge (|u| > 2 |v|), and the two edges' motions are an
     #: expansion (pipeline.obstacles.pair_expansion).
     silhouette_min_vectors: int = Field(5, ge=1, le=10_000)
+    #: Only silhouettes more than this many sensor columns (px) inside the left and right edges of the view pair:
+    #: at the border a silhouette may be a wider obstacle's inner edge, its outer edge out of view.
+    silhouette_border_px: int = Field(10, ge=0, le=100)
+    #: Fit each other cluster's own FOE x and TTC to the flow magnitudes of its vertical edges (obstacles.
+    #: fit_expansion), for the decision's expansion test; with at least this many vectors on vertical edges.
+    fit_cluster_expansion: bool = True
+    fit_min_vectors: int = Field(10, ge=2, le=10_000)
     #: A silhouette with no partner cluster may pair with a column of unclustered vertical-edge vectors beside it:
-    #: the pole's slow edge next to the FOE (pipeline.obstacles._loose_edge_pair). Off by default (config.toml).
-    silhouette_loose_edges: bool = False
+    #: the pole's slow edge next to the FOE (pipeline.obstacles._loose_edge_pair).
+    silhouette_loose_edges: bool = True
     #: Width of that column, px.
     silhouette_loose_edge_width_px: float = Field(6.0, gt=0.0, le=100.0)
     #: ... holding at least this fraction of the unclustered vertical-edge vectors beside the silhouette ...
@@ -186,6 +193,9 @@ class ObstacleSettings(Section):
 class DecisionSettings(Section):
     #: The priority obstacle's box is widened by this fraction of its width on each side. Reference: 1.0 (x only).
     box_margin: float = Field(0.5, ge=0.0, le=10.0)
+    #: ... but by at most this, px: the margin stands for the vehicle's half-width beside a pole, and a wide
+    #: cluster (a wall seen obliquely) is no wider a danger for being wide.
+    box_margin_max_px: float = Field(20.0, ge=0.0, le=1000.0)
     #: Collision when the priority obstacle's mean TTC is under this, s. Reference: 7.0 cluster units ~ 3.3 s.
     ttc_threshold_s: float = Field(2.5, gt=0.0, le=100.0)
     #: Consecutive colliding batches needed. Reference: 2 (col_timer > 1).
