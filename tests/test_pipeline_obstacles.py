@@ -8,7 +8,7 @@ from faithpilot.camera import CameraModel
 from faithpilot.config import FaithpilotConfig
 from faithpilot.pipeline.decision import DecisionState, decide
 from faithpilot.pipeline.foe import FoeResult
-from faithpilot.pipeline.obstacles import (OBSTACLE_DTYPE, detect_obstacles, fit_cluster_expansions, fit_expansion,
+from faithpilot.pipeline.obstacles import (OBSTACLE_DTYPE, detect_obstacles, fit_expansion, fit_priority_expansion,
                                           join_silhouettes, pair_expansion)
 from faithpilot.pipeline.settings import DecisionSettings, ObstacleSettings
 from faithpilot.types import make_flow
@@ -270,15 +270,18 @@ def test_fit_expansion_reports_no_approach_and_refuses_too_few_vectors():
     assert fit_expansion(np.full(20, 120.0), np.linspace(-5.0, 5.0, 20), 10) is None  # one x: no baseline
 
 
-def test_fit_cluster_expansions_fits_clusters_but_not_silhouette_pairs():
+def test_the_priority_obstacle_is_fitted_unless_it_is_a_silhouette_pair():
     pole_flow, pole_labels = pole_edges(CX_PX, 1.3, 2.0, 0.1, 0.6)
-    patch = textured_patch(CX_PX, 3.0, (170.0, 230.0))
+    patch = textured_patch(CX_PX, 1.0, (170.0, 230.0))
     flow = np.concatenate([pole_flow, patch])
     labels = np.r_[pole_labels, np.full(patch.size, 5)]
     fit = ObstacleSettings(fit_cluster_expansion=True)
-    obs = join_silhouettes(obstacles_of(flow, labels, np.ones(labels.size)), flow, labels, fit)
-    assert same(fit_cluster_expansions(obs, flow, labels, ObstacleSettings(fit_cluster_expansion=False)), obs)
-    fitted = fit_cluster_expansions(obs, flow, labels, fit)
-    pair, wall = fitted[np.isfinite(fitted["foe_x_px"])], fitted[fitted["label"] == 5]
-    assert pair.size == 1 and np.isnan(pair["fit_ttc_s"][0])
-    assert (wall["fit_foe_x_px"][0], wall["fit_ttc_s"][0]) == pytest.approx((CX_PX, 3.0), rel=1e-3)
+    # The wall patch first (its per-vector TTCs the shortest), then the pole's pair.
+    obs = join_silhouettes(obstacles_of(flow, labels, np.where(labels == 5, 0.5, 1.0)), flow, labels, fit)
+    assert obs["label"][0] == 5 and np.isfinite(obs["foe_x_px"][1])
+    assert same(fit_priority_expansion(obs, flow, labels, ObstacleSettings(fit_cluster_expansion=False)), obs)
+    fitted = fit_priority_expansion(obs, flow, labels, fit)
+    assert (fitted["fit_foe_x_px"][0], fitted["fit_ttc_s"][0]) == pytest.approx((CX_PX, 1.0), rel=1e-3)
+    assert np.isnan(fitted["fit_ttc_s"][1:]).all()
+    pair_first = fit_priority_expansion(obs[1:], flow, labels, fit)
+    assert np.isnan(pair_first["fit_ttc_s"]).all()  # a pair has its own FOE

@@ -22,7 +22,7 @@ from faithpilot.pipeline.derotation import camera_rates_radps, derotate
 from faithpilot.pipeline.flow import FlowState, normal_flow
 from faithpilot.pipeline.foe import FoeResult, FoeTracker, HalfplaneMemory, estimate_flow
 from faithpilot.pipeline.noise import NoiseState, filter_noise
-from faithpilot.pipeline.obstacles import detect_obstacles, fit_cluster_expansions, join_silhouettes
+from faithpilot.pipeline.obstacles import detect_obstacles, fit_priority_expansion, join_silhouettes
 from faithpilot.pipeline.ttc import time_to_contact
 
 log = structlog.get_logger()
@@ -138,7 +138,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
     clock.lap("clustering")
     obstacles = join_silhouettes(detect_obstacles(flow_derotated, ttc_s, labels), flow_derotated, labels, cfg.obstacles,
                                  camera.inner_x_range_px(cfg.obstacles.silhouette_border_px))
-    obstacles = fit_cluster_expansions(obstacles, flow_derotated, labels, cfg.obstacles)
+    obstacles = fit_priority_expansion(obstacles, flow_derotated, labels, cfg.obstacles)
     clock.lap("obstacles")
     was_colliding = state.decision.consecutive >= cfg.decision.consecutive_batches
     if state.warming_up(events, round(cfg.decision.warmup_ms * 1000)):

@@ -18,6 +18,11 @@ On recorded straight flights of campaign trials (faithpilot.sim), counting every
 false alarm: FAITH comes back unbounded on about two thirds of a textured-pole flight's batches, and the fallback's
 answer jumps by 50-100 px between batches.
 
+Any other priority obstacle with its own expansion fitted (pipeline.obstacles.fit_priority_expansion: the FOE x and
+TTC of its vertical edges' flow magnitudes) hits only when that FOE also lies in its widened x range and that TTC is
+under the threshold too: FAITH's FOE pulled towards textured wall patches beside the course shortens their per-vector
+TTCs, and their own fit does not lean on FAITH.
+
 A silhouette pair (pipeline.obstacles.join_silhouettes: the two edges of a plain pole, with their own FOE x and TTC
 from the flow magnitudes) as the priority obstacle is judged by its own FOE instead: inside its widened x range,
 inside FAITH's feasible x range (within silhouette_region_tolerance_px), TTC under the threshold, in

@@ -9,7 +9,7 @@ Differences from the authors' dvs_of (faith_reference.md §1.2), each on purpose
   (one jittered near-zero age there truncated whole edges);
 - the SAE is explicitly initialised (NEVER_US = "no event yet"), and border pixels use the part of their patch that
   lies on the sensor instead of being rejected;
-- with the burst rule on (burst_gap_us > 0; off by default, config.toml says why), the SAE dates a pixel by the
+- with the burst rule on (burst_gap_us > 0, the default), the SAE dates a pixel by the
   *first* event of a burst: a high-contrast edge fires several same-polarity events while it sweeps one pixel, and
   stamping the pixel with the last of them flattens the time surface across the edge (a 50 px/s edge came out up to
   2.6x too fast on the simulated plain pole). An event soon after the pixel's

@@ -21,8 +21,9 @@ OBSTACLE_DTYPE = np.dtype(
         #: The FOE's x located by the flow magnitudes of a plain obstacle's two silhouettes (join_silhouettes), px;
         #: NaN for every other obstacle.
         ("foe_x_px", np.float64),
-        #: Any other obstacle's own FOE x, px, and TTC, s, fitted to the flow magnitudes of its vertical edges
-        #: (fit_expansion; TTC +inf when they do not expand); NaN when not fitted or too few vectors.
+        #: The priority obstacle's own FOE x, px, and TTC, s, fitted to the flow magnitudes of its vertical edges
+        #: (fit_priority_expansion; TTC +inf when they do not expand); NaN for the others, for a silhouette pair,
+        #: or with too few vectors.
         ("fit_foe_x_px", np.float64),
         ("fit_ttc_s", np.float64),
     ]
@@ -134,21 +135,19 @@ def fit_expansion(x_px: np.ndarray, u_px_per_s: np.ndarray, min_vectors: int) ->
     return -offset_px_per_s / rate_per_s, 1.0 / rate_per_s
 
 
-def fit_cluster_expansions(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray,
+def fit_priority_expansion(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray,
                            settings: ObstacleSettings) -> np.ndarray:
-    """obstacles with fit_foe_x_px / fit_ttc_s filled in (fit_expansion over each cluster's vectors on vertical
-    edges, |u| > 2 |v|) for every obstacle that is not a silhouette pair; a copy, order kept."""
+    """obstacles (a copy, order kept) with the priority obstacle's fit_foe_x_px / fit_ttc_s filled in: fit_expansion
+    over its vectors on vertical edges, unless it is a silhouette pair (which has its own FOE). Only the priority
+    obstacle is judged by the decision, so only it is fitted."""
     out = obstacles.copy()
-    if not settings.fit_cluster_expansion or out.size == 0:
+    if not settings.fit_cluster_expansion or out.size == 0 or math.isfinite(float(out[0]["foe_x_px"])):
         return out
     x_edge, _, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
-    for ob in out:
-        if math.isfinite(float(ob["foe_x_px"])):
-            continue
-        member = labels_edge == ob["label"]
-        fit = fit_expansion(x_edge[member], u_edge[member], settings.fit_min_vectors)
-        if fit is not None:
-            ob["fit_foe_x_px"], ob["fit_ttc_s"] = fit
+    member = labels_edge == out[0]["label"]
+    fit = fit_expansion(x_edge[member], u_edge[member], settings.fit_min_vectors)
+    if fit is not None:
+        out[0]["fit_foe_x_px"], out[0]["fit_ttc_s"] = fit
     return out
 
 
