@@ -95,7 +95,9 @@ def test_pole_approach_cruise_avoid_recover_cruise(warm_pipeline):
     assert len(spans) == 1
     start_s, end_s, roll_us = spans[0]
     assert roll_us == 1833  # +20° of ±30° full stick: roll right
-    assert end_s - start_s == pytest.approx(CONFIG.control.avoid_duration_s, abs=PERIOD_S + 0.005)
+    # Within two control periods: the twin stamps frames as its thread reads them, and on a starved CI core one tick
+    # came 27 ms late (one period is 20 ms); a wrong duration (a second avoid, no recover) is off by far more.
+    assert end_s - start_s == pytest.approx(CONFIG.control.avoid_duration_s, abs=2 * PERIOD_S + 0.005)
     # The twin flew the override: the MSP RC OVERRIDE box was on and iNav applied our channels.
     assert rig.inav.override_active
 
