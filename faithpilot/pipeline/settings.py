@@ -173,8 +173,8 @@ class ObstacleSettings(Section):
     #: Only silhouettes more than this many sensor columns (px) inside the left and right edges of the view pair:
     #: at the border a silhouette may be a wider obstacle's inner edge, its outer edge out of view.
     silhouette_border_px: int = Field(10, ge=0, le=100)
-    #: Fit each other cluster's own FOE x and TTC to the flow magnitudes of its vertical edges (obstacles.
-    #: fit_expansion), for the decision's expansion test; with at least this many vectors on vertical edges.
+    #: Fit the priority obstacle's own FOE x and TTC to the flow magnitudes of its vertical edges (obstacles.
+    #: fit_priority_expansion), for the decision's expansion test; with at least this many vectors on vertical edges.
     fit_cluster_expansion: bool = True
     fit_min_vectors: int = Field(10, ge=2, le=10_000)
     #: A silhouette with no partner cluster may pair with a column of unclustered vertical-edge vectors beside it:
