@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from faithpilot.pipeline.decision import Decision, DecisionState, decide
+from faithpilot.pipeline.decision import Decision, DecisionState, decide, margin_cap_px
 from faithpilot.pipeline.foe import FoeResult
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE
 from faithpilot.pipeline.settings import DecisionSettings
@@ -231,3 +231,19 @@ def test_a_clusters_own_expansion_overrules_a_biased_faith_foe(fit_foe_x_px, fit
     settings = DecisionSettings(consecutive_batches=1, box_margin_max_px=20.0)
     decision = decide(foe(x=148.0, y=60.0), wall, DecisionState(), settings)
     assert decision.collision is hit, (why, decision.reason)
+
+
+def test_the_margin_cap_grows_to_the_vehicles_half_width_as_the_obstacle_nears():
+    settings = DecisionSettings(box_margin_max_px=20.0, vehicle_half_width_m=0.25, cruise_speed_mps=1.5)
+    # 213 px focal length: 0.25 m is 20 px at 2.66 m, 35.5 px at 1.5 m (TTC 1 s at 1.5 m/s).
+    assert margin_cap_px(1.0, settings, 213.0) == pytest.approx(35.5)
+    assert margin_cap_px(2.0, settings, 213.0) == 20.0  # 17.75 px: the floor holds
+    assert margin_cap_px(np.inf, settings, 213.0) == 20.0
+    assert margin_cap_px(1.0, settings, None) == 20.0  # no focal length given: the fixed cap
+    # A pole 80 px wide (x 20..100) with the FOE 30 px right of it: a near pass at 2 s, a collision at 1 s.
+    pole = ob(0, 20, 100, -10, 190, 1.0)
+    pole_at_2s = ob(0, 20, 100, -10, 190, 2.0)
+    one = settings.model_copy(update={"consecutive_batches": 1})
+    assert decide(foe(x=130.0), obstacles(pole), DecisionState(), one, focal_px=213.0).collision
+    assert not decide(foe(x=130.0), obstacles(pole_at_2s), DecisionState(), one, focal_px=213.0).collision
+    assert not decide(foe(x=130.0), obstacles(pole), DecisionState(), one).collision

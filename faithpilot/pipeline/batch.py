@@ -145,7 +145,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
         state.decision = DecisionState()
         decision = Decision(False, 0, f"warming up: the event stream has run under {cfg.decision.warmup_ms:g} ms")
     else:
-        decision = decide(foe, obstacles, state.decision, cfg.decision)
+        decision = decide(foe, obstacles, state.decision, cfg.decision, camera.fx_px)
     clock.lap("decision")
     if decision.collision != was_colliding:
         log.info("pipeline.collision" if decision.collision else "pipeline.clear", roll=decision.roll_direction,

@@ -133,8 +133,11 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
     return roll, f"roll {'right' if roll > 0 else 'left'}: the FOE is {abs(offset_px):.0f} px on that side of the obstacle's centre"
 
 
-def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
-    """One batch's decision; updates `state` (the consecutive-hit count, the roll votes, the pair hits)."""
+def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings,
+           focal_px: float | None = None) -> Decision:
+    """One batch's decision; updates `state` (the consecutive-hit count, the roll votes, the pair hits). focal_px,
+    the camera's focal length, lets the margin cap grow to the vehicle's half-width at the obstacle's depth
+    (margin_cap_px); without it the cap is box_margin_max_px."""
     state.batches += 1
     state.pair_hits = [b for b in state.pair_hits if b > state.batches - settings.silhouette_window_batches]
     if obstacles is not None and obstacles.size and math.isfinite(float(obstacles[0]["foe_x_px"])):
@@ -143,7 +146,7 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
         state.consecutive = state.roll_votes = 0
         by_pair = _decide_by_silhouette_pair(foe, obstacles, state, settings)
         return by_pair if by_pair is not None else Decision(False, 0, _pair_text(obstacles[0], state, settings), obstacles[0])
-    return _decide_by_foe(foe, obstacles, state, settings)
+    return _decide_by_foe(foe, obstacles, state, settings, focal_px)
 
 
 def _pair_text(pair: np.void, state: DecisionState, settings: DecisionSettings) -> str:
@@ -183,7 +186,18 @@ def _decide_by_silhouette_pair(foe: "FoeResult | None", obstacles: np.ndarray, s
                                 f"the widened box of pole {int(pair['label'])} ({_box_text(pair)}, TTC {ttc_s:.2f} s)", pair)
 
 
-def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings) -> Decision:
+def margin_cap_px(ttc_s: float, settings: DecisionSettings, focal_px: float | None) -> float:
+    """The most the box is widened by, px: box_margin_max_px, or the vehicle's half-width at the obstacle's depth
+    when that is more. The depth is the obstacle's TTC times cruise_speed_mps: a guess (the flight controller knows
+    no speed), which errs on the near side for a slower vehicle, so the cap only grows as the obstacle nears."""
+    if focal_px is None or not ttc_s > 0.0:
+        return settings.box_margin_max_px
+    depth_m = ttc_s * settings.cruise_speed_mps
+    return max(settings.box_margin_max_px, focal_px * settings.vehicle_half_width_m / depth_m)
+
+
+def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings,
+                   focal_px: float | None) -> Decision:
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
         state.consecutive = 0
@@ -200,31 +214,31 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
     ttc_s = float(priority["mean_ttc_s"])
     if not math.isfinite(ttc_s):
         return clear("no cluster has a finite TTC", priority)
+    fit_ttc_s = float(priority["fit_ttc_s"])
+    cap_px = margin_cap_px(fit_ttc_s if math.isfinite(fit_ttc_s) else ttc_s, settings, focal_px)
     foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
     box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
     bounded_point = _bounded_and_confident(foe)
     if settings.hit_test == "region" and foe.region_px is not None and not bounded_point:
         x0, x1, y0, y1 = foe.region_px
         foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
-        if not region_in_box(foe.region_px, priority, settings.box_margin, settings.box_margin_max_px):
+        if not region_in_box(foe.region_px, priority, settings.box_margin, cap_px):
             return clear(f"{foe_text} not inside the widened box of {box_text}", priority)
     else:
         if settings.hit_test != "point" and not bounded_point:
             why = "low confidence" if foe.low_confidence else f"unbounded ({foe.side})"
             return clear(f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px {why}: no evidence of a course", priority)
-        if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin, settings.box_margin_max_px):
+        if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin, cap_px):
             return clear(f"{foe_text} outside the widened box of {box_text}", priority)
     if ttc_s >= settings.ttc_threshold_s:
         return clear(f"{foe_text} inside {box_text}, but TTC >= {settings.ttc_threshold_s:.2f} s", priority)
-    fit_ttc_s = float(priority["fit_ttc_s"])
     if not math.isnan(fit_ttc_s):
         fit_foe_x_px = float(priority["fit_foe_x_px"])
         fit_text = f"its own expansion (FOE x {fit_foe_x_px:.0f} px, TTC {fit_ttc_s:.2f} s)"
         if not fit_ttc_s < settings.ttc_threshold_s:
             return clear(f"{foe_text} inside {box_text}, but {fit_text} is no approach within "
                          f"{settings.ttc_threshold_s:.2f} s", priority)
-        if not _within_widened(fit_foe_x_px, priority["x_min_px"], priority["x_max_px"], settings.box_margin,
-                               settings.box_margin_max_px):
+        if not _within_widened(fit_foe_x_px, priority["x_min_px"], priority["x_max_px"], settings.box_margin, cap_px):
             return clear(f"{foe_text} inside {box_text}, but {fit_text} passes it", priority)
 
     state.consecutive += 1

@@ -196,6 +196,9 @@ class DecisionSettings(Section):
     #: ... but by at most this, px: the margin stands for the vehicle's half-width beside a pole, and a wide
     #: cluster (a wall seen obliquely) is no wider a danger for being wide.
     box_margin_max_px: float = Field(20.0, ge=0.0, le=1000.0)
+    #: ... or, when more, the vehicle's half-width (m) at the obstacle's depth, its TTC times this speed (m/s).
+    vehicle_half_width_m: float = Field(0.25, ge=0.0, le=10.0)
+    cruise_speed_mps: float = Field(1.5, gt=0.0, le=50.0)
     #: Collision when the priority obstacle's mean TTC is under this, s. Reference: 7.0 cluster units ~ 3.3 s.
     ttc_threshold_s: float = Field(2.5, gt=0.0, le=100.0)
     #: Consecutive colliding batches needed. Reference: 2 (col_timer > 1).
