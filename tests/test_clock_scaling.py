@@ -102,24 +102,29 @@ def test_async_sleep_timeout_and_call_later_are_scaled(monkeypatch):
     async def fake_sleep(s):
         real_sleeps.append(s)
 
+    def bracketed(loop, make):
+        """(loop time before, the thing's deadline, loop time after): a starved test worker cannot move the deadline
+        out of [before, after] + its delay."""
+        before_s = loop.time()
+        thing = make()
+        return before_s, thing.when(), loop.time(), thing
+
     async def main():
         clock.set_speed(10.0)
         try:
             loop = asyncio.get_running_loop()
-            handle = clock.call_later(loop, 5.0, lambda: None)
-            delay_s = handle.when() - loop.time()
+            *handle_times, handle = bracketed(loop, lambda: clock.call_later(loop, 5.0, lambda: None))
             handle.cancel()
-            async with clock.timeout(2.0) as scope:
-                deadline_s = scope.when() - loop.time()
+            *timeout_times, _ = bracketed(loop, lambda: clock.timeout(2.0))
             monkeypatch.setattr(clock.asyncio, "sleep", fake_sleep)
             await clock.sleep(0.3)
-            return delay_s, deadline_s
+            return handle_times, timeout_times
         finally:
             clock.reset()
 
-    delay_s, deadline_s = asyncio.run(main())
-    assert delay_s == pytest.approx(0.5, abs=0.05)
-    assert deadline_s == pytest.approx(0.2, abs=0.05)
+    (before_s, when_s, after_s), (t_before_s, t_when_s, t_after_s) = asyncio.run(main())
+    assert before_s + 0.5 - 1e-9 <= when_s <= after_s + 0.5 + 1e-9  # 5 clock s at 10x: 0.5 s
+    assert t_before_s + 0.2 - 1e-9 <= t_when_s <= t_after_s + 0.2 + 1e-9  # 2 clock s: 0.2 s
     assert real_sleeps == [pytest.approx(0.03)]
 
 
