@@ -1,10 +1,10 @@
 """The avoidance decision: is the vehicle heading into the most urgent obstacle, and which way to roll.
 
 Collision: the FOE lies inside the priority obstacle's box widened by box_margin·width (x) and box_margin·height (y)
-on each side, each at most box_margin_max_px (the margin is the vehicle's half-width beside a pole; half the width of
-a wall seen obliquely held the FOE of near passes), and that box's mean TTC is under ttc_threshold_s, for
-consecutive_batches batches in a row. Any batch
-that fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5;
+on each side, each at most margin_cap_px (box_margin_max_px, or the vehicle's half-width at the obstacle's depth when
+that is more: the margin stands for that half-width beside a pole, and half the width of a wall seen obliquely held
+the FOE of near passes), and that box's mean TTC is under ttc_threshold_s, for consecutive_batches batches in a row.
+Any batch that fails the test resets the count (the reference keeps it on a high-TTC batch, faith_reference.md §4.5;
 "consecutive" here means consecutive). What "the FOE lies inside" means is hit_test:
 - "region" (default): a bounded, confident FOE (not low confidence) by its point; any other by its region: the whole
   of FAITH's feasible FOE region (FoeResult.region_px: where the FOE can be, given the vectors that agree with the

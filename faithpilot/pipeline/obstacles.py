@@ -143,9 +143,9 @@ def fit_priority_expansion(obstacles: np.ndarray, flow: np.ndarray, labels: np.n
     out = obstacles.copy()
     if not settings.fit_cluster_expansion or out.size == 0 or math.isfinite(float(out[0]["foe_x_px"])):
         return out
-    x_edge, _, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
-    member = labels_edge == out[0]["label"]
-    fit = fit_expansion(x_edge[member], u_edge[member], settings.fit_min_vectors)
+    member = labels == out[0]["label"]
+    x_edge, _, u_edge, _ = _vertical_edge_vectors(flow[member], labels[member])
+    fit = fit_expansion(x_edge, u_edge, settings.fit_min_vectors)
     if fit is not None:
         out[0]["fit_foe_x_px"], out[0]["fit_ttc_s"] = fit
     return out
@@ -166,18 +166,17 @@ def join_silhouettes(obstacles: np.ndarray, flow: np.ndarray, labels: np.ndarray
     if not settings.join_silhouettes or obstacles.size < (1 if settings.silhouette_loose_edges else 2):
         return obstacles
     x_edge, y_edge, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
+    # At the border of the view a silhouette may be an obstacle's inner edge with its outer edge out of view; a
+    # partner beside it would then be some other, farther thing, and the two no obstacle.
     motion = [
         _edge_motion(x_edge, u_edge, labels_edge, int(ob["label"]), settings.silhouette_min_vectors)
-        if _is_silhouette(ob, settings.silhouette_max_aspect) else None
+        if _is_silhouette(ob, settings.silhouette_max_aspect) and _inside(ob, view_x_px) else None
         for ob in obstacles
     ]
     loose = None
     if settings.silhouette_loose_edges:
         unclustered = labels_edge < 0
         loose = (x_edge[unclustered], y_edge[unclustered], u_edge[unclustered])
-    # At the border of the view a silhouette may be an obstacle's inner edge with its outer edge out of view; a
-    # partner beside it would then be some other, farther thing, and the two no obstacle.
-    motion = [m if m is not None and _inside(ob, view_x_px) else None for m, ob in zip(motion, obstacles)]
     taken = np.zeros(obstacles.size, dtype=bool)
     out = []
     for i, seed in enumerate(obstacles):
