@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from faithpilot.pipeline.decision import Decision, DecisionState, decide, margin_cap_px
+from faithpilot.pipeline.decision import Decision, DecisionState, decide, foe_side_weight, margin_cap_px
 from faithpilot.pipeline.foe import FoeResult
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE
 from faithpilot.pipeline.settings import DecisionSettings
@@ -157,6 +157,39 @@ def test_foe_side_rule_rolls_away_from_the_obstacle():
     d = decide(foe(x=110.0), obstacles(POLE), DecisionState(), rule)
     assert d.collision and d.roll_direction == -1 and "roll left" in d.reason
     assert decide(foe(x=115.0), obstacles(POLE), DecisionState(), rule).roll_direction == 0
+
+
+def test_foe_side_votes_weigh_the_offset_in_half_widths():
+    # POLE: centre 115 px, half-width 15 px.
+    assert foe_side_weight(122.5, obstacles(POLE)[0]) == pytest.approx(0.5)
+    assert foe_side_weight(70.0, obstacles(POLE)[0]) == -1.0  # beyond the box: sure, and no surer further out
+    assert foe_side_weight(116.0, obstacles(ob(0, 116, 116, 20, 170, 1.0))[0]) == 0.0  # a zero-width box
+    rule = SETTINGS.model_copy(update={"roll_rule": "foe_side", "consecutive_batches": 3, "roll_min_offset": 0.0})
+    state = DecisionState()
+    # Two hits just left of the centre, one far right: the run's mean offset is right (a count of signs said left).
+    rolls = [decide(foe(x=x), obstacles(POLE), state, rule) for x in (113.0, 113.0, 135.0)]
+    assert [d.collision for d in rolls] == [False, False, True]
+    assert rolls[-1].roll_direction == +1 and state.roll_votes == pytest.approx(-2 / 15 * 2 + 1)
+
+
+@pytest.mark.parametrize(
+    "xs, obs, roll, why",
+    [
+        # Mean offset (1 - 2 + 1) / 15 / 3 = 0.00 half-widths: the farther cluster (WALL_RIGHT) decides.
+        ((116.0, 113.0, 116.0), (POLE, WALL_RIGHT), +1, "roll right to the farther side (vote +3)"),
+        ((116.0, 113.0, 116.0), (POLE, WALL_LEFT), -1, "roll left to the farther side (vote -3)"),
+        # No other cluster shows the free side: the FOE's side stands, however weak.
+        ((116.0, 113.0, 116.0), (POLE,), +1, "roll right: the FOE is 1 px"),
+        # Mean offset 0.33 half-widths: the FOE's side, whatever the far cluster says.
+        ((120.0, 120.0, 120.0), (POLE, WALL_LEFT), +1, "roll right: the FOE is 5 px"),
+    ],
+)
+def test_a_foe_near_the_obstacles_centre_rolls_to_the_farther_side(xs, obs, roll, why):
+    rule = SETTINGS.model_copy(update={"roll_rule": "foe_side", "consecutive_batches": 3, "roll_min_offset": 0.25})
+    state = DecisionState()
+    decisions = [decide(foe(x=x), obstacles(*obs), state, rule) for x in xs]
+    assert decisions[-1].collision and decisions[-1].roll_direction == roll
+    assert why in decisions[-1].reason
 
 
 def _region_foe(region, x=115.0, y=90.0):

@@ -38,6 +38,12 @@ batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over 
 (a tie goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
 side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh
 every batch follows single-batch noise instead. The state machine commits to the side when it enters AVOID.
+A "foe_side" vote weighs each hit by the FOE's offset from the box centre in half-widths of the box (foe_side_weight),
+and when the run's mean offset is under roll_min_offset the farther side ("ttc", voted over the same run) decides: a
+course through the obstacle's centre is as short either way, and there FAITH's x error (several px; on ties between
+iterations its answer is the image centre) would make the side a coin toss. On the analytic approach of
+tests/test_app_e2e.py (the FOE 4-7 px right of a pole's centre) the first decision rolled right in 34 of 40 batch
+phases with a count of signs, 38 with the weighted vote, 39 with the farther side's tie-break.
 """
 
 from __future__ import annotations
@@ -58,8 +64,11 @@ if TYPE_CHECKING:
 class DecisionState:
     #: Batches in a row that passed the collision test.
     consecutive: int = 0
-    #: Sum of the roll choices (+1 / -1 / 0) of those batches.
-    roll_votes: int = 0
+    #: Sum of the roll votes of those batches: roll_rule "foe_side", the FOE's offsets from the box centre
+    #: (foe_side_weight); "ttc", the choices (+1 / -1 / 0).
+    roll_votes: float = 0.0
+    #: Sum of those batches' choices (+1 / -1 / 0) of the farther side (choose_roll), for "foe_side"'s tie-break.
+    free_side_votes: int = 0
     #: Batches decided so far.
     batches: int = 0
     #: Batch numbers of the recent silhouette-pair hits (within silhouette_window_batches).
@@ -133,6 +142,17 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
     return roll, f"roll {'right' if roll > 0 else 'left'}: the FOE is {abs(offset_px):.0f} px on that side of the obstacle's centre"
 
 
+def foe_side_weight(foe_x_px: float, ob: np.void) -> float:
+    """The FOE's offset from the obstacle's box centre in half-widths of the box, clipped to -1..1: a batch's vote
+    for the roll side, as sure as the FOE is far from the centre (an FOE within FAITH's error of the centre says
+    little about the shorter way out; one beyond the box's edge is sure)."""
+    half_width_px = 0.5 * (float(ob["x_max_px"]) - float(ob["x_min_px"]))
+    offset_px = foe_x_px - _centre_x_px(ob)
+    if half_width_px <= 0.0:
+        return float(np.sign(offset_px))
+    return float(np.clip(offset_px / half_width_px, -1.0, 1.0))
+
+
 def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState, settings: DecisionSettings,
            focal_px: float | None = None) -> Decision:
     """One batch's decision; updates `state` (the consecutive-hit count, the roll votes, the pair hits). focal_px,
@@ -143,7 +163,7 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
     if obstacles is not None and obstacles.size and math.isfinite(float(obstacles[0]["foe_x_px"])):
         # A silhouette pair locates its own FOE from its flow magnitudes: better evidence than FAITH's region, which
         # the pair's wide joined box would hold on near passes too.
-        state.consecutive = state.roll_votes = 0
+        state.consecutive = state.roll_votes = state.free_side_votes = 0
         by_pair = _decide_by_silhouette_pair(foe, obstacles, state, settings)
         return by_pair if by_pair is not None else Decision(False, 0, _pair_text(obstacles[0], state, settings), obstacles[0])
     return _decide_by_foe(foe, obstacles, state, settings, focal_px)
@@ -200,8 +220,7 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
                    focal_px: float | None) -> Decision:
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
-        state.consecutive = 0
-        state.roll_votes = 0
+        state.consecutive = state.roll_votes = state.free_side_votes = 0
         return Decision(False, 0, reason, priority)
 
     if foe is None or foe.n_vectors == 0:
@@ -242,13 +261,37 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
             return clear(f"{foe_text} inside {box_text}, but {fit_text} passes it", priority)
 
     state.consecutive += 1
-    roll, why = roll_from_foe_side(foe.x_px, priority) if settings.roll_rule == "foe_side" else choose_roll(obstacles)
-    state.roll_votes += roll
+    if settings.roll_rule == "foe_side":
+        roll, why = roll_from_foe_side(foe.x_px, priority)
+        state.roll_votes += foe_side_weight(foe.x_px, priority)
+        state.free_side_votes += choose_roll(obstacles)[0]
+    else:
+        roll, why = choose_roll(obstacles)
+        state.roll_votes += roll
     hits = f"{state.consecutive} consecutive hit(s), {settings.consecutive_batches} needed"
     if state.consecutive < settings.consecutive_batches:
         return Decision(False, 0, f"{hits}: {foe_text} inside {box_text}", priority)
+    voted, why = _voted_roll(roll, why, state, settings)
+    return Decision(True, voted, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)
+
+
+def _side(roll: int) -> str:
+    return "right" if roll > 0 else "left"
+
+
+def _voted_roll(roll: int, why: str, state: DecisionState, settings: DecisionSettings) -> tuple[int, str]:
+    """The roll of the run of hits, and why: the sign of its votes (a tie goes to this batch's choice); for
+    "foe_side" with the FOE's mean offset under roll_min_offset half-widths, the farther side by its own vote (a
+    course through the centre is as short either way, and FAITH's x error is several pixels: the free space then
+    decides, when the clusters show it)."""
+    mean_offset = state.roll_votes / state.consecutive
+    if (settings.roll_rule == "foe_side" and abs(mean_offset) < settings.roll_min_offset
+            and state.free_side_votes != 0):
+        free = 1 if state.free_side_votes > 0 else -1
+        return free, (f"roll {_side(free)} to the farther side (vote {state.free_side_votes:+d}): the FOE is "
+                      f"{mean_offset:+.2f} half-widths off the obstacle's centre on average, under "
+                      f"{settings.roll_min_offset:.2f}")
     voted = roll if state.roll_votes == 0 else (1 if state.roll_votes > 0 else -1)
     if voted != roll:
-        side = "right" if voted > 0 else "left"
-        why = f"roll {side} by the vote of the hits ({state.roll_votes:+d}; this batch: {why})"
-    return Decision(True, voted, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)
+        why = f"roll {_side(voted)} by the vote of the hits ({state.roll_votes:+.2f}; this batch: {why})"
+    return voted, why

@@ -210,6 +210,9 @@ class DecisionSettings(Section):
     #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
     #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
     roll_rule: Literal["ttc", "foe_side"] = "foe_side"
+    #: "foe_side": when the FOE's mean offset from the obstacle's centre over the run of hits is under this many
+    #: half-widths of its box, the side is the farther one instead (the "ttc" rule's). Reference: none.
+    roll_min_offset: float = Field(0.25, ge=0.0, le=1.0)
     #: A silhouette pair (pipeline.obstacles.join_silhouettes) collides on consecutive_batches hits of its own FOE
     #: within this many batches (not in a row: the pair shows only in some batches).
     silhouette_window_batches: int = Field(15, ge=1, le=1000)

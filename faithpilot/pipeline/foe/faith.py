@@ -9,8 +9,14 @@ Follows the authors' MATLAB FAITH_FOE.m as specified in faith_reference.md §3, 
   re-draw loop, without its unbounded retries; the generator is a splitmix64 stream owned by the call (no global
   RNG state shared between threads, and a Python twin can replay it exactly);
 - `bounded` is judged on the feasible region of all vectors consistent with the estimate (see `faith`);
-- optionally (`region_centre`, the default) the answer is that region's bounding-box centre rather than the best
+- optionally (`region_centre`, off by default) the answer is that region's bounding-box centre rather than the best
   hull's: the hull holds only the ~5 vectors of one iteration, the region every vector that agrees with it.
+Ties keep the first iteration with the top score, as the reference does. When the FOE is near the image centre that is
+often a hull still spanning the image (its centre agrees with every vector), so the answer is the image centre: on
+the analytic approach of tests/test_app_e2e.py, 42 of 80 batches. Answering the region's centre on a spanned axis
+removed that but raised the rendered-flight error (arena, one pole: 7.48 deg to 8.4-8.7 deg); breaking ties by the
+tighter hull scattered the x on that approach (its first decision rolled the short way in 27 of 40 batch phases
+against 34). The decision allows for it instead (pipeline.decision, roll_min_offset).
 The cumulative stop rule, the line order (boundaries first, then insertion order), the "latest rule" point prune,
 the on-line line prune and the bounding-box-centre score are the reference's.
 """
