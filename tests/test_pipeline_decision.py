@@ -86,9 +86,9 @@ def test_sequence_first_hit_collision_reset_and_again():
     assert state.consecutive == 2
 
 
-def test_roll_vote_majority_of_the_run_and_ties_to_the_newest():
+def test_roll_vote_majority_of_the_hits_and_ties_to_the_newest():
     state = DecisionState()
-    three = SETTINGS.model_copy(update={"consecutive_batches": 3})
+    three = SETTINGS.model_copy(update={"consecutive_batches": 3, "roll_vote_window_batches": 6})
     # left, right, right: the majority (right) wins although the first hit said left.
     rolls = [decide(foe(), obstacles(POLE, w), state, three).roll_direction for w in (WALL_LEFT, WALL_RIGHT, WALL_RIGHT)]
     assert rolls == [0, 0, +1]
@@ -99,9 +99,18 @@ def test_roll_vote_majority_of_the_run_and_ties_to_the_newest():
     assert "roll left towards cluster 2" in d.reason
     d = decide(foe(), obstacles(POLE, WALL_LEFT), state, three)
     assert (d.roll_direction, state.roll_votes) == (-1, -1)
-    # A miss clears the votes with the count.
+    # A miss (batch 6) resets the count, not the votes of the window (the hits of batches 1-5).
     decide(foe(x=10.0), obstacles(POLE, WALL_LEFT), state, three)
-    assert (state.consecutive, state.roll_votes) == (0, 0)
+    assert (state.consecutive, state.roll_votes, len(state.hit_votes)) == (0, -1, 5)
+    # Batch 7 drops batch 1 (six batches back), batch 8 drops batch 2.
+    decide(foe(), obstacles(POLE, WALL_RIGHT), state, three)
+    assert [hit[0] for hit in state.hit_votes] == [2, 3, 4, 5, 7] and state.roll_votes == 1
+    decide(foe(), obstacles(POLE, WALL_LEFT), state, three)
+    assert [hit[0] for hit in state.hit_votes] == [3, 4, 5, 7, 8] and state.roll_votes == -1
+    # This run (batches 7-9) says right, two to one; with batches 4 and 5 before the miss the window says left.
+    d = decide(foe(), obstacles(POLE, WALL_RIGHT), state, three)
+    assert d.collision and d.roll_direction == -1
+    assert "roll left by the vote of 5 hits (-1.00; this batch: roll right" in d.reason
 
 
 def test_reference_rule_counts_any_foe_when_configured():
@@ -176,8 +185,8 @@ def test_foe_side_votes_weigh_the_offset_in_half_widths():
     "xs, obs, roll, why",
     [
         # Mean offset (1 - 2 + 1) / 15 / 3 = 0.00 half-widths: the farther cluster (WALL_RIGHT) decides.
-        ((116.0, 113.0, 116.0), (POLE, WALL_RIGHT), +1, "roll right to the farther side (vote +3)"),
-        ((116.0, 113.0, 116.0), (POLE, WALL_LEFT), -1, "roll left to the farther side (vote -3)"),
+        ((116.0, 113.0, 116.0), (POLE, WALL_RIGHT), +1, "roll right to the farther side (vote +3 of 3 hits)"),
+        ((116.0, 113.0, 116.0), (POLE, WALL_LEFT), -1, "roll left to the farther side (vote -3 of 3 hits)"),
         # No other cluster shows the free side: the FOE's side stands, however weak.
         ((116.0, 113.0, 116.0), (POLE,), +1, "roll right: the FOE is 1 px"),
         # Mean offset 0.33 half-widths: the FOE's side, whatever the far cluster says.
@@ -280,3 +289,17 @@ def test_the_margin_cap_grows_to_the_vehicles_half_width_as_the_obstacle_nears()
     assert decide(foe(x=130.0), obstacles(pole), DecisionState(), one, focal_px=213.0).collision
     assert not decide(foe(x=130.0), obstacles(pole_at_2s), DecisionState(), one, focal_px=213.0).collision
     assert not decide(foe(x=130.0), obstacles(pole), DecisionState(), one).collision
+
+
+def test_the_farther_side_decides_only_on_a_majority_of_the_hits():
+    rule = SETTINGS.model_copy(update={"roll_rule": "foe_side", "consecutive_batches": 3, "roll_min_offset": 0.25})
+    state = DecisionState()
+    # The FOE 1 px right of the centre; the far cluster shows once on the left, then no other cluster: -1 of 3 hits.
+    for obs in (obstacles(POLE, WALL_LEFT), obstacles(POLE), obstacles(POLE)):
+        d = decide(foe(x=116.0), obs, state, rule)
+    assert d.collision and d.roll_direction == +1 and "roll right: the FOE is 1 px" in d.reason
+
+
+def test_the_roll_vote_window_must_hold_a_run():
+    with pytest.raises(ValueError, match="roll_vote_window_batches = 2: fewer than the consecutive_batches = 3"):
+        DecisionSettings(consecutive_batches=3, roll_vote_window_batches=2)

@@ -34,16 +34,19 @@ Roll (roll_rule "foe_side", the default): away from the priority obstacle, towar
 which the FOE lies (the course passes the obstacle on that side, so the shortest way out; +1 = larger image x =
 right); roll_rule "ttc" (the reference's): towards the obstacle with the highest mean TTC, by the sign of the
 difference of the box centres' x. On recorded collision courses "foe_side" chose the right side in 172 of 174 hit
-batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over the current run of consecutive hits
-(a tie goes to the newest choice). The reference latched the first choice, which freezes a choice made before the far
-side's flow had built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh
-every batch follows single-batch noise instead. The state machine commits to the side when it enters AVOID.
-A "foe_side" vote weighs each hit by the FOE's offset from the box centre in half-widths of the box (foe_side_weight),
-and when the run's mean offset is under roll_min_offset the farther side ("ttc", voted over the same run) decides: a
-course through the obstacle's centre is as short either way, and there FAITH's x error (several px; on ties between
-iterations its answer is the image centre) would make the side a coin toss. On the analytic approach of
-tests/test_app_e2e.py (the FOE 4-7 px right of a pole's centre) the first decision rolled right in 34 of 40 batch
-phases with a count of signs, 38 with the weighted vote, 39 with the farther side's tie-break.
+batches, "ttc" in 120. Either is chosen at every hit and decided by a vote over the hits of the last
+roll_vote_window_batches batches (a tie goes to the newest choice); the state machine commits to the side when it
+enters AVOID. The reference latched the first choice, which freezes a choice made before the far side's flow had
+built up (a surface with a long TTC needs several hundred ms of motion to show flow); a choice afresh every batch
+follows single-batch noise instead.
+A "foe_side" vote weighs each hit by the FOE's offset from the box centre in half-widths of the box (foe_side_weight):
+on a straight approach to a fixed obstacle that ratio does not change with depth, so the hits of the window, misses
+between them included, measure one quantity. When their mean is under roll_min_offset, the farther side ("ttc",
+voted over the same hits) decides if most of them agree on it: a course through the obstacle's centre is as short
+either way, and there FAITH's x error (several px; on ties between iterations its answer is the image centre) would
+make the side a coin toss. On the analytic approach of tests/test_app_e2e.py (the FOE 4-7 px right of a pole's
+centre) the first decision rolled right in 34 of 40 batch phases with a count of signs over the run of hits, 38 with
+the weighted vote, 39 with the farther side's tie-break, and in 160 of 160 (150 with the run alone) with the window.
 """
 
 from __future__ import annotations
@@ -64,15 +67,23 @@ if TYPE_CHECKING:
 class DecisionState:
     #: Batches in a row that passed the collision test.
     consecutive: int = 0
-    #: Sum of the roll votes of those batches: roll_rule "foe_side", the FOE's offsets from the box centre
-    #: (foe_side_weight); "ttc", the choices (+1 / -1 / 0).
-    roll_votes: float = 0.0
-    #: Sum of those batches' choices (+1 / -1 / 0) of the farther side (choose_roll), for "foe_side"'s tie-break.
-    free_side_votes: int = 0
+    #: The hits of the last roll_vote_window_batches batches, (batch number, roll vote, farther-side vote): the roll
+    #: vote is, for roll_rule "foe_side", the FOE's offset from the box centre (foe_side_weight), for "ttc" the choice
+    #: (+1 / -1 / 0); the farther-side vote is choose_roll's choice, for "foe_side"'s tie-break. A batch whose priority
+    #: obstacle is a silhouette pair clears them, as it resets the count (the pair is judged by its own FOE).
+    hit_votes: list[tuple[int, float, int]] = field(default_factory=list)
     #: Batches decided so far.
     batches: int = 0
     #: Batch numbers of the recent silhouette-pair hits (within silhouette_window_batches).
     pair_hits: list[int] = field(default_factory=list)
+
+    @property
+    def roll_votes(self) -> float:
+        return sum(vote for _, vote, _ in self.hit_votes)
+
+    @property
+    def free_side_votes(self) -> int:
+        return sum(free for _, _, free in self.hit_votes)
 
 
 @dataclass(frozen=True)
@@ -163,7 +174,8 @@ def decide(foe: "FoeResult | None", obstacles: np.ndarray, state: DecisionState,
     if obstacles is not None and obstacles.size and math.isfinite(float(obstacles[0]["foe_x_px"])):
         # A silhouette pair locates its own FOE from its flow magnitudes: better evidence than FAITH's region, which
         # the pair's wide joined box would hold on near passes too.
-        state.consecutive = state.roll_votes = state.free_side_votes = 0
+        state.consecutive = 0
+        state.hit_votes.clear()
         by_pair = _decide_by_silhouette_pair(foe, obstacles, state, settings)
         return by_pair if by_pair is not None else Decision(False, 0, _pair_text(obstacles[0], state, settings), obstacles[0])
     return _decide_by_foe(foe, obstacles, state, settings, focal_px)
@@ -220,7 +232,7 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
                    focal_px: float | None) -> Decision:
 
     def clear(reason: str, priority: np.void | None = None) -> Decision:
-        state.consecutive = state.roll_votes = state.free_side_votes = 0
+        state.consecutive = 0
         return Decision(False, 0, reason, priority)
 
     if foe is None or foe.n_vectors == 0:
@@ -261,13 +273,13 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
             return clear(f"{foe_text} inside {box_text}, but {fit_text} passes it", priority)
 
     state.consecutive += 1
+    state.hit_votes = [hit for hit in state.hit_votes if hit[0] > state.batches - settings.roll_vote_window_batches]
     if settings.roll_rule == "foe_side":
         roll, why = roll_from_foe_side(foe.x_px, priority)
-        state.roll_votes += foe_side_weight(foe.x_px, priority)
-        state.free_side_votes += choose_roll(obstacles)[0]
+        state.hit_votes.append((state.batches, foe_side_weight(foe.x_px, priority), choose_roll(obstacles)[0]))
     else:
         roll, why = choose_roll(obstacles)
-        state.roll_votes += roll
+        state.hit_votes.append((state.batches, float(roll), 0))
     hits = f"{state.consecutive} consecutive hit(s), {settings.consecutive_batches} needed"
     if state.consecutive < settings.consecutive_batches:
         return Decision(False, 0, f"{hits}: {foe_text} inside {box_text}", priority)
@@ -281,17 +293,17 @@ def _side(roll: int) -> str:
 
 def _voted_roll(roll: int, why: str, state: DecisionState, settings: DecisionSettings) -> tuple[int, str]:
     """The roll of the run of hits, and why: the sign of its votes (a tie goes to this batch's choice); for
-    "foe_side" with the FOE's mean offset under roll_min_offset half-widths, the farther side by its own vote (a
-    course through the centre is as short either way, and FAITH's x error is several pixels: the free space then
-    decides, when the clusters show it)."""
-    mean_offset = state.roll_votes / state.consecutive
-    if (settings.roll_rule == "foe_side" and abs(mean_offset) < settings.roll_min_offset
-            and state.free_side_votes != 0):
-        free = 1 if state.free_side_votes > 0 else -1
-        return free, (f"roll {_side(free)} to the farther side (vote {state.free_side_votes:+d}): the FOE is "
+    "foe_side" with the FOE's mean offset under roll_min_offset half-widths, the farther side when most of the run's
+    hits agree on it (a course through the centre is as short either way, and FAITH's x error is several pixels: the
+    free space then decides, when the clusters show it clearly; the highest-TTC cluster of one batch is noisy too)."""
+    n_hits, roll_votes, free_votes = len(state.hit_votes), state.roll_votes, state.free_side_votes
+    mean_offset = roll_votes / n_hits
+    if settings.roll_rule == "foe_side" and abs(mean_offset) < settings.roll_min_offset and 2 * abs(free_votes) > n_hits:
+        free = 1 if free_votes > 0 else -1
+        return free, (f"roll {_side(free)} to the farther side (vote {free_votes:+d} of {n_hits} hits): the FOE is "
                       f"{mean_offset:+.2f} half-widths off the obstacle's centre on average, under "
                       f"{settings.roll_min_offset:.2f}")
-    voted = roll if state.roll_votes == 0 else (1 if state.roll_votes > 0 else -1)
+    voted = roll if roll_votes == 0 else (1 if roll_votes > 0 else -1)
     if voted != roll:
-        why = f"roll {_side(voted)} by the vote of the hits ({state.roll_votes:+.2f}; this batch: {why})"
+        why = f"roll {_side(voted)} by the vote of {n_hits} hits ({roll_votes:+.2f}; this batch: {why})"
     return voted, why

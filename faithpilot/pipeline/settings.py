@@ -210,9 +210,12 @@ class DecisionSettings(Section):
     #: Side of the roll (pipeline.decision): "ttc" = towards the cluster with the highest mean TTC, "foe_side" = away
     #: from the priority obstacle, to the side of its centre where the FOE is. Reference: "ttc".
     roll_rule: Literal["ttc", "foe_side"] = "foe_side"
-    #: "foe_side": when the FOE's mean offset from the obstacle's centre over the run of hits is under this many
-    #: half-widths of its box, the side is the farther one instead (the "ttc" rule's). Reference: none.
+    #: "foe_side": when the FOE's mean offset from the obstacle's centre over the voting hits is under this many
+    #: half-widths of its box, the side is the farther one (the "ttc" rule's) if most of them agree. Reference: none.
     roll_min_offset: float = Field(0.25, ge=0.0, le=1.0)
+    #: The roll is voted over the hits of this many batches, the last one included (at least the run of
+    #: consecutive_batches hits). Reference: none (the first hit's choice, latched).
+    roll_vote_window_batches: int = Field(25, ge=1, le=1000)
     #: A silhouette pair (pipeline.obstacles.join_silhouettes) collides on consecutive_batches hits of its own FOE
     #: within this many batches (not in a row: the pair shows only in some batches).
     silhouette_window_batches: int = Field(15, ge=1, le=1000)
@@ -221,6 +224,13 @@ class DecisionSettings(Section):
     #: No collision until the event stream has run this long since it started, or resumed after a gap this long, ms:
     #: the time surfaces start empty, and their first flow overstates speeds. Reference: none.
     warmup_ms: float = Field(200.0, ge=0.0, le=10_000.0)
+
+    @model_validator(mode="after")
+    def _check_the_vote_holds_the_run(self):
+        if self.roll_vote_window_batches < self.consecutive_batches:
+            raise ValueError(f"roll_vote_window_batches = {self.roll_vote_window_batches}: fewer than the "
+                             f"consecutive_batches = {self.consecutive_batches} hits of a run")
+        return self
 
 
 class PipelineSettings(Section):
