@@ -127,6 +127,10 @@ def region_in_box(region_px: tuple[float, float, float, float], ob: np.void, box
     return foe_in_box(x_min, y_min, ob, box_margin, max_pad_px) and foe_in_box(x_max, y_max, ob, box_margin, max_pad_px)
 
 
+def _side(roll: int) -> str:
+    return "right" if roll > 0 else "left"
+
+
 def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
     """Roll towards the obstacle with the highest mean TTC, relative to the priority one (obstacles[0])."""
     others = obstacles[1:][np.isfinite(obstacles["mean_ttc_s"][1:])]
@@ -140,8 +144,7 @@ def choose_roll(obstacles: np.ndarray) -> tuple[int, str]:
     if offset_px == 0.0:
         return 0, "the farthest cluster is centred on the priority obstacle: cannot choose a side"
     roll = 1 if offset_px > 0.0 else -1
-    side = "right" if roll > 0 else "left"
-    return roll, f"roll {side} towards cluster {int(safest['label'])} (mean TTC {safest['mean_ttc_s']:.2f} s)"
+    return roll, f"roll {_side(roll)} towards cluster {int(safest['label'])} (mean TTC {safest['mean_ttc_s']:.2f} s)"
 
 
 def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
@@ -150,7 +153,7 @@ def roll_from_foe_side(foe_x_px: float, ob: np.void) -> tuple[int, str]:
     if offset_px == 0.0:
         return 0, "the FOE is on the obstacle's centre: cannot choose a side"
     roll = 1 if offset_px > 0.0 else -1
-    return roll, f"roll {'right' if roll > 0 else 'left'}: the FOE is {abs(offset_px):.0f} px on that side of the obstacle's centre"
+    return roll, f"roll {_side(roll)}: the FOE is {abs(offset_px):.0f} px on that side of the obstacle's centre"
 
 
 def foe_side_weight(foe_x_px: float, ob: np.void) -> float:
@@ -287,15 +290,12 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
     return Decision(True, voted, f"collision ({hits}), {why}: {foe_text} inside {box_text}", priority)
 
 
-def _side(roll: int) -> str:
-    return "right" if roll > 0 else "left"
-
-
 def _voted_roll(roll: int, why: str, state: DecisionState, settings: DecisionSettings) -> tuple[int, str]:
-    """The roll of the run of hits, and why: the sign of its votes (a tie goes to this batch's choice); for
-    "foe_side" with the FOE's mean offset under roll_min_offset half-widths, the farther side when most of the run's
-    hits agree on it (a course through the centre is as short either way, and FAITH's x error is several pixels: the
-    free space then decides, when the clusters show it clearly; the highest-TTC cluster of one batch is noisy too)."""
+    """The roll voted by the hits of the window (state.hit_votes), and why: the sign of their votes (a tie goes to
+    this batch's choice); for "foe_side" with the FOE's mean offset under roll_min_offset half-widths, the farther
+    side when most of those hits agree on it (a course through the centre is as short either way, and FAITH's x error
+    is several pixels: the free space then decides, when the clusters show it clearly; the highest-TTC cluster of
+    one batch is noisy too)."""
     n_hits, roll_votes, free_votes = len(state.hit_votes), state.roll_votes, state.free_side_votes
     mean_offset = roll_votes / n_hits
     if settings.roll_rule == "foe_side" and abs(mean_offset) < settings.roll_min_offset and 2 * abs(free_votes) > n_hits:
