@@ -24,9 +24,13 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
 }
 
 
-def _usage() -> str:
-    lines = ["usage: faithpilot COMMAND [options]", "", "commands:"]
-    lines += [f"  {' '.join(words):<18} {text}" for words, (_, text) in COMMANDS.items()]
+def _usage(group: tuple[str, ...] = ()) -> str:
+    """The commands starting with `group` (all of them for none), one line each."""
+    prefix = " ".join(("faithpilot",) + group)
+    lines = [f"usage: {prefix} {'SUBCOMMAND' if group else 'COMMAND'} [options]", "",
+             "subcommands:" if group else "commands:"]
+    lines += [f"  {' '.join(words):<18} {text}" for words, (_, text) in COMMANDS.items() if words[:len(group)] == group]
+    lines += ["", f"`{prefix} {'SUBCOMMAND' if group else 'COMMAND'} --help` shows the options of one."]
     return "\n".join(lines)
 
 
@@ -39,5 +43,11 @@ def main(argv: list[str] | None = None) -> int:
             module.add_arguments(parser)
             args = parser.parse_args(argv[len(words):])
             return int(module.run(args) or 0)
-    print(_usage(), file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
-    return 0 if argv[:1] in (["-h"], ["--help"]) else 2
+    # No command matched: the usage of the longest group of commands the words start (`bench`, `devices`), or of all.
+    group = next((words[:n] for words in COMMANDS for n in range(len(words) - 1, 0, -1)
+                  if tuple(argv[:n]) == words[:n]), ())
+    asked = argv[len(group):len(group) + 1] in (["-h"], ["--help"])
+    if argv[len(group):] and not asked:
+        print(f"faithpilot: unknown command {' '.join(argv[:len(group) + 1])!r}\n", file=sys.stderr)
+    print(_usage(group), file=sys.stdout if asked else sys.stderr)
+    return 0 if asked else 2

@@ -27,7 +27,8 @@ TRANSFER_BYTES = 65536
 def add_arguments(parser) -> None:
     parser.add_argument("--events", type=int, default=2_000_000, help="events per stream (default 2 000 000)")
     parser.add_argument("--repeats", type=int, default=5, help="timed passes; the best is reported")
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=1,
+                        help="seed of the synthetic streams' pixels, times and polarities (default 1)")
 
 
 def random_stream(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -35,7 +35,9 @@ SAMPLE_TIMEOUT_S = 0.5
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=int, default=500, help="frames per measurement (default 500)")
-    parser.add_argument("--backend", choices=("msp", "mavlink", "both"), default="both")
+    parser.add_argument("--backend", choices=("msp", "mavlink", "both"), default="both",
+                        help="flight-controller protocol to measure; the CRSF pass-through is measured with mavlink "
+                        "(default both)")
 
 
 def percentiles_ms(samples_s: list[float]) -> dict[str, float]:
