@@ -3,12 +3,13 @@
 import struct
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from faithpilot.drivers import msp_codec as msp
 from faithpilot.drivers.crc import crc8_dvb_s2
 from faithpilot.drivers.errors import LocalProtocolError, RemoteProtocolError
+from faithpilot.queues import DROPS
 
 H = bytes.fromhex
 SET_RAW_RC_8 = [1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000]  # R P T Y AUX1-4 in AETR wire order
@@ -41,18 +42,20 @@ def test_set_raw_rc_matches_fact_sheet_v1_and_v2():
     assert msp.parse_set_raw_rc(payload) == tuple(SET_RAW_RC_8)
 
 
-frames = st.builds(
-    msp.MspFrame,
-    direction=st.sampled_from(["<", ">", "!"]),
-    cmd=st.integers(0, 0xFFFF),
-    payload=st.binary(max_size=300),
-    framing=st.sampled_from(["v1", "v2", "v2-over-v1"]),
-    flag=st.integers(0, 255),
-).filter(lambda f: f.framing != "v1" or (f.cmd <= 255 and f.cmd != msp.MSP_V2_FRAME and f.flag == 0))
+@st.composite
+def frames(draw):
+    """Any frame the decoder accepts: a payload no longer than its direction and command may carry."""
+    direction = draw(st.sampled_from(["<", ">", "!"]))
+    cmd = draw(st.one_of(st.sampled_from(sorted(msp.MAX_REPLY_PAYLOAD_BYTES)), st.integers(0, 0xFFFF)))
+    limit = msp.MspDecoder().max_payload_bytes(ord(direction), cmd)
+    frame = msp.MspFrame(direction, cmd, draw(st.binary(max_size=limit)),
+                         draw(st.sampled_from(["v1", "v2", "v2-over-v1"])), draw(st.integers(0, 255)))
+    assume(frame.framing != "v1" or (frame.cmd <= 255 and frame.cmd != msp.MSP_V2_FRAME and frame.flag == 0))
+    return frame
 
 
 @settings(max_examples=300, deadline=None)
-@given(frames, st.binary(max_size=20).map(lambda b: b.replace(b"$", b"")))
+@given(frames(), st.binary(max_size=20).map(lambda b: b.replace(b"$", b"")))
 def test_round_trip_whole_byte_by_byte_and_behind_junk(frame, junk):
     wire = msp.encode(frame)
     assert msp.MspDecoder().feed(wire) == [frame]
@@ -63,10 +66,58 @@ def test_round_trip_whole_byte_by_byte_and_behind_junk(frame, junk):
 
 
 def test_jumbo_v1_reply_round_trips():
+    # MSP_BOXNAMES (116) is no command faithpilot reads: a decoder told it may carry 512 bytes.
     frame = msp.MspFrame(">", 116, bytes(range(256)) * 2, "v1")
     wire = msp.encode(frame)
     assert wire[3] == 255 and struct.unpack_from("<H", wire, 5)[0] == 512
-    assert msp.MspDecoder().feed(wire) == [frame]
+    assert msp.MspDecoder(reply_limits={116: 512}).feed(wire) == [frame]
+    assert msp.MspDecoder("msp_test").feed(wire) == []  # 512 bytes is more than an unread command's 64
+
+
+def _attitude_replies(n: int, framing: str = "v2") -> list[tuple[msp.MspFrame, bytes]]:
+    frames = [msp.MspFrame(">", msp.MSP_ATTITUDE, msp.encode_attitude(msp.MspAttitude(i, -i, i % 360)), framing)
+              for i in range(n)]
+    return [(f, msp.encode(f)) for f in frames]
+
+
+@pytest.mark.parametrize("framing", ["v2", "v2-over-v1"])
+def test_an_impossible_length_holds_back_no_reply(framing):
+    """Issue 16 item 9: `$X>` flag 0, MSP2_INAV_STATUS, length 1000 (under the old 1024-byte cap) held back 67
+    MSP_ATTITUDE replies before the first came out. The status can carry 30 bytes: the header is dropped at once
+    and every reply behind it comes out as it completes."""
+    head = struct.pack("<BHH", 0, msp.MSP2_INAV_STATUS, 1000)
+    bad = b"$X>" + head if framing == "v2" else b"$M>" + bytes([255, msp.MSP_V2_FRAME]) + struct.pack("<H", 1006) + head
+    decoder = msp.MspDecoder("msp_test")
+    before = DROPS["msp_test.oversize"]
+    assert decoder.feed(bad) == []
+    out_per_reply = [decoder.feed(wire) for _, wire in _attitude_replies(67, framing)]
+    assert out_per_reply == [[frame] for frame, _ in _attitude_replies(67, framing)]
+    assert DROPS["msp_test.oversize"] == before + 1
+
+
+def test_a_wrong_length_within_the_limit_delays_two_replies_and_loses_none():
+    """A length the status could carry (30) but this frame does not: the decoder waits for 30 bytes, the CRC fails,
+    and it rescans from the byte after the bad frame's start, so the replies it held come out."""
+    bad = b"$X>" + struct.pack("<BHH", 0, msp.MSP2_INAV_STATUS, 30)
+    replies = _attitude_replies(10)
+    decoder = msp.MspDecoder("msp_test")
+    before = DROPS["msp_test.bad_crc"]
+    decoder.feed(bad)
+    out = [decoder.feed(wire) for _, wire in replies]
+    assert [f for batch in out for f in batch] == [frame for frame, _ in replies]
+    assert out[0] == out[1] == [] and len(out[2]) == 3  # 30 + CRC bytes cover two replies and part of the third
+    assert DROPS["msp_test.bad_crc"] == before + 1
+
+
+def test_unread_commands_and_requests_have_their_own_limits():
+    decoder = msp.MspDecoder("msp_test")
+    assert decoder.max_payload_bytes(ord(">"), 0x1234) == msp.OTHER_REPLY_MAX_PAYLOAD_BYTES
+    assert decoder.max_payload_bytes(ord("!"), msp.MSP_ATTITUDE) == 6
+    # Requests: whatever iNav accepts (192 bytes), so the twin decodes every request iNav would.
+    assert decoder.max_payload_bytes(ord("<"), msp.MSP_ATTITUDE) == msp.MAX_REQUEST_PAYLOAD_BYTES
+    too_long = msp.encode(msp.MspFrame(">", 0x1234, bytes(65)))
+    good = msp.encode(msp.MspFrame(">", 0x1234, bytes(64)))
+    assert decoder.feed(too_long + good) == [msp.MspFrame(">", 0x1234, bytes(64))]
 
 
 def test_corrupt_checksum_is_dropped_and_counted_then_next_frame_found():

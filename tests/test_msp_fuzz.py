@@ -71,11 +71,16 @@ def embedded_cases(rng: random.Random, n: int, valid: list[bytes], sync_tokens: 
 
 
 def _msp_valid(rng: random.Random) -> list[bytes]:
+    """Frames of every framing and direction, each with a payload its command may carry."""
+    limits = msp.MspDecoder()
     out = []
     for framing in ("v1", "v2", "v2-over-v1"):
-        for cmd in (msp.MSP_RC, msp.MSP_ATTITUDE, msp.MSP_SET_RAW_RC, msp.MSP_BOXIDS):
+        for cmd in (msp.MSP_RC, msp.MSP_ATTITUDE, msp.MSP_SET_RAW_RC, msp.MSP_BOXIDS, msp.MSP2_INAV_STATUS, 116):
+            if framing == "v1" and cmd > 0xFF:
+                continue
             for direction in "<>!":
-                out.append(msp.encode(msp.MspFrame(direction, cmd, rng.randbytes(rng.randrange(40)), framing)))
+                size = rng.randrange(min(40, limits.max_payload_bytes(ord(direction), cmd)) + 1)
+                out.append(msp.encode(msp.MspFrame(direction, cmd, rng.randbytes(size), framing)))
     return out
 
 
@@ -116,8 +121,9 @@ def _msp_frame_at(buf: bytes) -> int | None:
 
 def test_every_valid_frame_in_garbage_is_found():
     rng = random.Random(3)
-    # Padding: max payload (1024) + v2-over-v1 framing of non-'$' bytes.
-    cases, skipped = embedded_cases(rng, N_EMBEDDED, _msp_valid(rng), SYNC, _msp_frame_at, b"\x00" * 1040)
+    # Padding: the longest payload any header may announce (a request's 192 bytes) + v2-over-v1 framing.
+    padding = b"\x00" * (msp.MAX_REQUEST_PAYLOAD_BYTES + 16)
+    cases, skipped = embedded_cases(rng, N_EMBEDDED, _msp_valid(rng), SYNC, _msp_frame_at, padding)
     assert skipped < N_EMBEDDED * 0.03
     for data, wire in cases:
         (expected,) = msp.MspDecoder().feed(wire)

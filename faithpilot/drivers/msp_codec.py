@@ -2,15 +2,17 @@
 
 Sans-I/O: `MspDecoder.receive_data(bytes)` buffers, `next_frame()` returns one `MspFrame` or None; `encode(frame)`
 returns the bytes to write. Nothing here knows about ports, clocks or tasks. A corrupt frame is a counted drop (the
-decoder drops one byte and rescans, so a valid frame right behind garbage is still found); building a frame the
-protocol cannot carry raises `LocalProtocolError`; a payload that cannot be parsed raises `RemoteProtocolError`.
+decoder drops one byte and rescans, so a valid frame right behind garbage is still found); a header announcing more
+payload than its command can carry is corrupt at once (the decoder does not wait for bytes that belong to the frames
+behind it); building a frame the protocol cannot carry raises `LocalProtocolError`; a payload that cannot be parsed
+raises `RemoteProtocolError`.
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Mapping, Sequence
 
 from faithpilot.drivers.crc import crc8_dvb_s2
 from faithpilot.drivers.errors import LocalProtocolError, RemoteProtocolError
@@ -37,6 +39,19 @@ ARMING_FLAG_FAILSAFE_SYSTEM = 1 << 7
 MAX_RC_CHANNELS = 18
 #: iNav drops requests longer than its inbound buffer (msp_serial.h).
 MAX_REQUEST_PAYLOAD_BYTES = 192
+#: Longest reply payload of each command faithpilot reads, bytes (hardware_protocols.md D2). A reply or error header
+#: announcing more is corrupt: one wrong length byte must not make the decoder wait for (and hold back) the replies
+#: behind it.
+MAX_REPLY_PAYLOAD_BYTES = {
+    MSP_RAW_IMU: 18,  # 9 x int16
+    MSP_RC: 2 * 34,  # u16 per receiver channel: 18 in iNav's rx.h, room for builds with up to 34
+    MSP_ATTITUDE: 6,  # 3 x int16
+    MSP_BOXIDS: 128,  # one byte per active box, as many boxes as the largest mask below has bits
+    MSP_SET_RAW_RC: 0,  # an empty acknowledgement
+    MSP2_INAV_STATUS: 13 + 16 + 1,  # 13-byte head, a box mask of up to four u32 words, the mixer profile byte
+}
+#: Replies of any other command: faithpilot asks for none, so such a reply is unsolicited or a corrupt command number.
+OTHER_REPLY_MAX_PAYLOAD_BYTES = 64
 
 Direction = Literal["<", ">", "!"]
 Framing = Literal["v1", "v2", "v2-over-v1"]
@@ -109,11 +124,17 @@ def request(cmd: int, payload: bytes = b"", framing: Framing = "v2") -> bytes:
 
 
 class MspDecoder:
-    """Byte stream -> MspFrame. Corrupt or oversized frames are dropped and counted under `source`."""
+    """Byte stream -> MspFrame. Corrupt or oversized frames are dropped and counted under `source`.
 
-    def __init__(self, source: str = "msp", max_payload_bytes: int = 1024):
+    Requests may carry what iNav accepts (MAX_REQUEST_PAYLOAD_BYTES); replies and error replies what their command
+    can carry (`reply_limits`, bytes by command, else `other_reply_limit`).
+    """
+
+    def __init__(self, source: str = "msp", reply_limits: Mapping[int, int] = MAX_REPLY_PAYLOAD_BYTES,
+                 other_reply_limit: int = OTHER_REPLY_MAX_PAYLOAD_BYTES):
         self.source = source
-        self.max_payload_bytes = max_payload_bytes
+        self.reply_limits = dict(reply_limits)
+        self.other_reply_limit = other_reply_limit
         self._buf = bytearray()
         self.frames = 0
         self.dropped = 0
@@ -139,6 +160,12 @@ class MspDecoder:
         del self._buf[:n]
         self.dropped += 1
         count_drop(self.source, reason)
+
+    def max_payload_bytes(self, direction: int, cmd: int) -> int:
+        """The longest payload a frame of `direction` (the byte: '<', '>' or '!') and `cmd` may announce."""
+        if direction == 0x3C:  # '<'
+            return MAX_REQUEST_PAYLOAD_BYTES
+        return self.reply_limits.get(cmd, self.other_reply_limit)
 
     def next_frame(self) -> MspFrame | None:
         buf = self._buf
@@ -171,7 +198,17 @@ class MspDecoder:
             if len(buf) < 7:
                 return None
             size, offset = buf[5] | buf[6] << 8, 7
-        if size > self.max_payload_bytes + 6:  # + 6: a tunnelled v2 header and CRC
+        if cmd == MSP_V2_FRAME:
+            if size < 6:  # not even a v2 header and CRC
+                self._drop("bad_tunnelled_v2")
+                return False
+            if len(buf) < offset + 3:
+                return None
+            # The limit of the tunnelled command, plus its 5-byte v2 header and CRC.
+            limit = self.max_payload_bytes(buf[2], buf[offset + 1] | buf[offset + 2] << 8) + 6
+        else:
+            limit = self.max_payload_bytes(buf[2], cmd)
+        if size > limit:
             self._drop("oversize")
             return False
         end = offset + size
@@ -197,7 +234,7 @@ class MspDecoder:
         if len(buf) < 8:
             return None
         size = buf[6] | buf[7] << 8
-        if size > self.max_payload_bytes:
+        if size > self.max_payload_bytes(buf[2], buf[4] | buf[5] << 8):
             self._drop("oversize")
             return False
         end = 8 + size
