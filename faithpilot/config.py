@@ -9,13 +9,14 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from pydantic import Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
+from pydantic.fields import FieldInfo
 
 from faithpilot.control.settings import ControlSettings
 from faithpilot.drivers.settings import DriverSettings
 from faithpilot.pipeline.settings import PipelineSettings
 from faithpilot.safety.settings import SafetySettings
-from faithpilot.settings_base import Section
+from faithpilot.settings_base import Section, unit_of
 from faithpilot.sim.settings import SimSettings
 
 
@@ -54,14 +55,68 @@ class ConfigError(ValueError):
     """A config file that cannot be used; the message names every bad key, its value and what is allowed."""
 
 
+#: Range constraints as a message says them.
+_BOUND_WORDS = {"ge": "at least", "gt": "greater than", "le": "at most", "lt": "less than"}
+
+
+def _field_at(loc: tuple) -> tuple[str, FieldInfo] | None:
+    """The name and pydantic field a validation error's location points at, or None (a section, a tuple item)."""
+    model, found = FaithpilotConfig, None
+    for part in loc:
+        if not (isinstance(part, str) and isinstance(model, type) and issubclass(model, BaseModel)):
+            return None
+        field = model.model_fields.get(part)
+        if field is None:
+            return None
+        found, model = (part, field), field.annotation
+    return found
+
+
+def _range(name: str, field: FieldInfo) -> str:
+    """"must be at least 0 µs and at most 1000000 µs": every bound of the field, with the unit of its name."""
+    unit = f" {unit_of(name)}" if unit_of(name) else ""
+    bounds = [(word, getattr(m, kind)) for m in field.metadata for kind, word in _BOUND_WORDS.items() if hasattr(m, kind)]
+    return "must be " + " and ".join(f"{word} {_number(bound)}{unit}" for word, bound in bounds)
+
+
+def _number(value: float) -> str:
+    """1000000.0 -> 1000000, 2.2e-12 -> 2.2e-12."""
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
+
+
+def _shown(value) -> str:
+    """A value as the config file spells it where Python's differs (true, not True)."""
+    return ("true" if value else "false") if isinstance(value, bool) else repr(value)
+
+
+def _not_a_number(value, integer: bool) -> str:
+    wanted = "an integer" if integer else "a number"
+    if isinstance(value, bool):
+        return f"must be {wanted}, not true/false"
+    if isinstance(value, str):
+        return f"must be {wanted}, not a string (write it without quotes)"
+    if integer and isinstance(value, float):
+        return f"must be {wanted}, without a decimal point"
+    return f"must be {wanted}"
+
+
 def _describe(error: dict) -> str:
     key = ".".join(str(part) for part in error["loc"]) or "(top level)"
     if error["type"] == "extra_forbidden":
         return f"{key}: unknown key (check its spelling and section)"
     if error["type"] == "missing":
         return f"{key}: required key is missing"
-    value = error.get("input")
-    return f"{key} = {value!r}: {error['msg']}"
+    value = _shown(error.get("input"))
+    if error["type"] == "finite_number":
+        return f"{key} = {value}: must be a finite number"
+    if error["type"] in ("int_type", "float_type"):
+        return f"{key} = {value}: {_not_a_number(error['input'], error['type'] == 'int_type')}"
+    if error["type"] == "literal_error":
+        return f"{key} = {value}: must be {error['ctx']['expected']}"
+    found = _field_at(error["loc"])
+    if error["type"] in ("greater_than", "greater_than_equal", "less_than", "less_than_equal") and found:
+        return f"{key} = {value}: out of range: {_range(*found)}"
+    return f"{key} = {value}: {error['msg']}"
 
 
 def parse_config(data: dict, source: str = "<dict>") -> FaithpilotConfig:

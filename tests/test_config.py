@@ -19,7 +19,7 @@ def test_error_names_key_value_and_range():
         parse_config({"pipeline": {"flow": {"min_points": 1}}})
     message = str(info.value)
     assert "pipeline.flow.min_points = 1" in message
-    assert "greater than or equal to 3" in message
+    assert "must be at least 3 and at most 121" in message
 
 
 def test_unknown_key_is_named():
@@ -82,3 +82,87 @@ def test_every_tunable_is_in_the_shipped_config():
     commented = (REPO / "config.toml").read_text()
     missing = [m for m in missing if f"# {m.rsplit('.', 1)[-1]} =" not in commented]
     assert not missing, f"config.toml lacks: {missing}"
+
+
+def _toml_error(text: str) -> str:
+    import tomllib
+
+    with pytest.raises(ConfigError) as info:
+        parse_config(tomllib.loads(text), "bad.toml")
+    return str(info.value)
+
+
+@pytest.mark.parametrize("value", ['"3"', "true", "3.0"])
+def test_an_integer_setting_takes_only_an_integer(value):
+    message = _toml_error(f"[pipeline.decision]\nconsecutive_batches = {value}\n")
+    assert f"pipeline.decision.consecutive_batches = {value}".replace('"', "'") in message
+    assert "must be an integer" in message
+
+
+@pytest.mark.parametrize(("value", "why"), [('"2.5"', "not a string"), ("true", "not true/false")])
+def test_a_float_setting_takes_no_string_and_no_bool(value, why):
+    message = _toml_error(f"[pipeline.decision]\nttc_threshold_s = {value}\n")
+    assert "pipeline.decision.ttc_threshold_s" in message and why in message
+
+
+def test_a_float_setting_takes_an_integer_literal():
+    import tomllib
+
+    config = parse_config(tomllib.loads("[pipeline.ttc]\nmax_s = 10\n[sim.scenario]\nheading_range_deg = [-20, 20]\n"))
+    assert config.pipeline.ttc.max_s == 10.0 and type(config.pipeline.ttc.max_s) is float
+    assert config.sim.scenario.heading_range_deg == (-20.0, 20.0)
+
+
+def test_a_choice_of_numbers_takes_no_bool():
+    message = _toml_error("[control]\nundecided_roll_direction = true\n")
+    assert "control.undecided_roll_direction = true" in message and "-1, 0 or 1" in message
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_non_finite_value_is_named_as_such(value):
+    message = _toml_error(f"[pipeline.decision]\nttc_threshold_s = {value}\n")
+    assert "pipeline.decision.ttc_threshold_s" in message and "must be a finite number" in message
+    assert "less than" not in message
+
+
+@pytest.mark.parametrize(("toml", "expected"), [
+    ("[pipeline.decision]\nttc_threshold_s = -1", "pipeline.decision.ttc_threshold_s = -1: out of range: "
+                                                   "must be greater than 0 s and at most 100 s"),
+    ("[pipeline.noise]\nrefractory_us = 2000000", "pipeline.noise.refractory_us = 2000000: out of range: "
+                                                  "must be at least 0 µs and at most 1000000 µs"),
+    ("[pipeline.flow]\nmin_points = 1", "pipeline.flow.min_points = 1: out of range: must be at least 3 and at most 121"),
+    ("[control.altitude]\nkd_us_per_m_per_s = -1", "must be at least 0 µs/(m/s) and at most 2000 µs/(m/s)"),
+    ("[drivers.tfmini]\nbaud = 0", "drivers.tfmini.baud = 0: out of range: must be greater than 0"),
+])
+def test_a_range_error_gives_both_bounds_and_the_unit(toml, expected):
+    assert expected in _toml_error(toml + "\n")
+
+
+@pytest.mark.parametrize(("name", "unit"), [
+    ("refractory_us", "µs"), ("batch_ms", "ms"), ("max_s", "s"), ("target_m", "m"), ("radius_px", "px"),
+    ("rate_hz", "Hz"), ("max_angle_deg", "°"), ("cruise_speed_mps", "m/s"), ("accel_noise_mps2", "m/s²"),
+    ("max_speed_px_per_s", "px/s"), ("kp_us_per_m", "µs/m"), ("ki_us_per_m_s", "µs/(m·s)"),
+    ("kd_us_per_m_per_s", "µs/(m/s)"), ("drag_per_s", "1/s"), ("kalman_process_noise_px_per_s2", "px/s²"),
+    ("min_determinant_px4", "px⁴"), ("temp_c", "°C"), ("min_points", ""), ("eps", ""), ("k1", ""),
+])
+def test_units_come_from_the_field_name(name, unit):
+    from faithpilot.settings_base import unit_of
+
+    assert unit_of(name) == unit
+
+
+def test_the_config_survives_a_json_round_trip():
+    # Recordings keep the config as JSON (tuples become arrays), and `faithpilot replay` validates it again.
+    import json
+
+    config = FaithpilotConfig()
+    assert FaithpilotConfig.model_validate(json.loads(config.model_dump_json())) == config
+
+
+def test_every_shipped_scene_loads():
+    from faithpilot.sim.scene import SCENES_DIR, load_scene
+
+    scenes = sorted(SCENES_DIR.glob("*.toml"))
+    assert scenes
+    for path in scenes:
+        assert load_scene(path.stem).cylinders, path
