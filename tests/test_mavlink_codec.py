@@ -4,12 +4,14 @@ Fuzzing checks pymavlink's handling inside our wrapper: 50 000 random + 50 000 m
 and a valid frame after garbage is still decoded (our own framing resyncs one byte at a time).
 """
 
+import math
 import random
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from faithpilot.drivers.errors import LocalProtocolError
+from faithpilot.queues import DROPS
 from faithpilot.drivers.mavlink_codec import MavlinkCodec, rc_channels_values, rc_override_fields, rc_override_values
 
 from test_msp_fuzz import N_EMBEDDED, N_MUTATED, N_RANDOM, embedded_cases, mutated_strings, random_strings
@@ -53,6 +55,20 @@ def test_rc_channels_telemetry_count():
     message = fc.mav.rc_channels_encode(0, 5, 1400, 1450, 1550, 1200, 2000, *([0] * 13), 255)
     (got,) = gcs.feed(fc.encode(message))
     assert rc_channels_values(got) == [1400, 1450, 1550, 1200, 2000]
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_attitude_is_dropped_and_counted(bad):
+    fc = MavlinkCodec(1, 1)
+    good = fc.encode(fc.mav.attitude_encode(10, 0.1, -0.2, 3.0, 0.01, 0.02, 0.03))
+    before = DROPS["mav_test.non_finite_attitude"]
+    ours = MavlinkCodec(255, 191, "mav_test")
+    for field in range(6):
+        values = [0.1, -0.2, 3.0, 0.01, 0.02, 0.03]
+        values[field] = bad
+        (message,) = ours.feed(fc.encode(fc.mav.attitude_encode(10, *values)) + good)
+        assert (message.roll, message.pitch, message.yaw) == pytest.approx((0.1, -0.2, 3.0))
+    assert DROPS["mav_test.non_finite_attitude"] == before + 6
 
 
 def test_sequence_numbers_advance():

@@ -4,7 +4,7 @@ import pytest
 
 from faithpilot.drivers.errors import LocalProtocolError
 from faithpilot.drivers.tfmini_codec import (
-    NEED_DATA, RangeFrame, TfminiDecoder, build_command, frame_rate_command, save_settings_command,
+    NEED_DATA, RANGE_CM, RangeFrame, RateGate, TfminiDecoder, build_command, frame_rate_command, save_settings_command,
 )
 from faithpilot.queues import DROPS
 from faithpilot.sim.devices.tfmini_twin import encode_frame
@@ -71,6 +71,10 @@ def test_bad_checksum_is_dropped_and_the_next_frame_found():
     (0xFFFF, 1000, "invalid_distance"),   # S: -1
     (0xFFFC, 1000, "invalid_distance"),   # S: -4 ambient saturation
     (40000, 1000, "invalid_distance"),    # >= 32768
+    (0x7FFF, 1000, "invalid_distance"),   # 327.67 m: flown before issue 16 item 12
+    (1, 1000, "out_of_range"),            # 1 cm: the TFmini-S measures from 10 cm
+    (9, 1000, "out_of_range"),
+    (1201, 1000, "out_of_range"),         # ... up to 12 m
     (500, 99, "weak_signal"),
     (500, 0xFFFF, "saturated_signal"),
 ])
@@ -78,6 +82,33 @@ def test_unusable_readings_carry_no_distance(distance_cm, strength, reason):
     frames, decoder = decode(encode_frame(distance_cm, strength))
     assert frames == [RangeFrame(None, strength, 25.0, reason)]
     assert decoder.counters[reason] == 1
+
+
+def test_datasheet_range_per_model():
+    for model, (low_cm, high_cm) in RANGE_CM.items():
+        for cm, ok in ((low_cm - 1, False), (low_cm, True), (high_cm, True), (high_cm + 1, False)):
+            (frame,), _ = decode(encode_frame(cm, 1000), model=model)
+            assert (frame.distance_m == cm / 100) if ok else frame.reason == "out_of_range", (model, cm)
+    assert RANGE_CM["tfmini"] == (30, 1200)  # the original TFmini: 0.3-12 m
+
+
+def test_rate_gate_drops_a_spike_and_takes_a_real_step_later():
+    gate = RateGate(max_rate_mps=5.0, min_interval_s=0.01, source="tfmini_test")
+    before = DROPS["tfmini_test.implausible_rate"]
+    assert gate.accept(1.00, 0)  # the first reading: nothing to compare with
+    assert gate.accept(1.04, 10_000)  # 4 cm in 10 ms (4 m/s)
+    assert not gate.accept(11.0, 20_000)  # a lone spike within the datasheet range
+    assert gate.accept(1.05, 30_000)  # compared with the last accepted reading, 20 ms earlier
+    assert not gate.accept(1.12, 30_000)  # same chunk: at least one frame period apart, 7 cm > 5 cm
+    # The ground steps up 0.49 m (a table edge): dropped until 0.49 m / 5 m/s = 98 ms after the last accepted one.
+    t_us, accepted = 40_000, []
+    while not accepted or not accepted[-1][1]:
+        accepted.append((t_us, gate.accept(0.56, t_us)))
+        t_us += 10_000
+    assert accepted[-1][0] == 130_000  # the first frame 98 ms or more after 30 ms
+    assert gate.dropped == 2 + 9 and DROPS["tfmini_test.implausible_rate"] == before + 11
+    with pytest.raises(ValueError, match="max_rate_mps"):
+        RateGate(0.0, 0.01)
 
 
 def test_min_strength_is_configurable():

@@ -5,7 +5,7 @@ import random
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from faithpilot.drivers.tfmini_codec import NEED_DATA, RangeFrame, TfminiDecoder
+from faithpilot.drivers.tfmini_codec import NEED_DATA, RANGE_CM, RangeFrame, TfminiDecoder
 from faithpilot.sim.devices.tfmini_twin import encode_frame
 
 N_STRINGS = 100_000
@@ -37,7 +37,8 @@ def _no_header_in_tail(junk: bytes) -> bytes:
     return junk[:-8] + junk[-8:].replace(b"\x59", b"\x58")
 
 
-frames_strategy = st.lists(st.tuples(st.integers(1, 32767), st.integers(100, 65534),
+# Readings the default model (TFmini-S) can give: its datasheet range, any usable strength.
+frames_strategy = st.lists(st.tuples(st.integers(*RANGE_CM["tfmini-s"]), st.integers(100, 65534),
                                      st.integers(-200, 200)), min_size=1, max_size=5)
 
 

@@ -1,12 +1,14 @@
 """TfminiSource on real pyserial over pseudo-terminals: garbage, silence, a slow reader, commands, and the twin."""
 
 import asyncio
+import math
 import os
 import time
 
 import pytest
 
 from faithpilot.drivers.settings import TfminiSettings
+from faithpilot.queues import DROPS
 from faithpilot.drivers.tfmini import TfminiSource
 from faithpilot.drivers.tfmini_codec import frame_rate_command
 from faithpilot.sim.devices.tfmini_twin import TfminiTwin, encode_frame
@@ -47,9 +49,9 @@ def test_frames_among_garbage_are_stamped_and_offset():
         await until(lambda: source.connected)
         t0_us = time.monotonic_ns() // 1000
         os.write(pair.master, b"\x00\xff\x59" + encode_frame(123, 1000) + b"garbage" + encode_frame(200, 40)
-                 + encode_frame(300, 500)[:5])
+                 + encode_frame(130, 500)[:5])
         await asyncio.sleep(0.05)
-        os.write(pair.master, encode_frame(300, 500)[5:])
+        os.write(pair.master, encode_frame(130, 500)[5:])
         await until(lambda: len(got.readings) == 3)
         await stop(task)
         return source, t0_us
@@ -58,7 +60,7 @@ def test_frames_among_garbage_are_stamped_and_offset():
         source, t0_us = asyncio.run(main())
     finally:
         pair.close()
-    assert [d for d, _ in got.readings] == [pytest.approx(1.18), None, pytest.approx(2.95)]
+    assert [d for d, _ in got.readings] == [pytest.approx(1.18), None, pytest.approx(1.25)]
     assert all(t >= t0_us for _, t in got.readings)
     assert got.readings[2][1] > got.readings[0][1]  # the torn frame completed in a later chunk
     assert source.decoder.counters["garbage_bytes"] >= 9 and source.decoder.counters["weak_signal"] == 1
@@ -155,3 +157,39 @@ def test_against_the_twin_with_faults():
     assert source.decoder.counters["bad_checksum"] >= 5
     assert n_silent - n_bad <= 2  # nothing arrives while silent (give or take frames in flight)
     assert commands == [frame_rate_command(500)] and rate == 500
+
+
+def _throttle_flown(frames: list[tuple[int, bytes]]) -> list[int]:
+    """The throttle FlightCore commands each 20 ms tick while TFMini frames (receive µs, bytes) reach it through
+    TfminiSource.readings, as in flight; every other input is fresh and healthy."""
+    from test_control_core import engaged
+
+    flight = engaged()
+    flight.silent = {"tfmini"}
+    source = TfminiSource(TfminiSettings())
+    throttle, pending = [], list(frames)
+    while pending:
+        while pending and pending[0][0] <= flight.t_us:
+            t_us, data = pending.pop(0)
+            for distance_m in source.readings(data, t_us):
+                flight.core.observe_range(t_us, distance_m)
+        throttle.append(flight.tick().throttle_us)
+    return throttle
+
+
+@pytest.mark.parametrize(("bad_cm", "reason"), [
+    (0x7FFF, "invalid_distance"),  # 327.67 m: raised the throttle by up to 140 µs before
+    (1, "out_of_range"),  # 1 cm
+    (1100, "implausible_rate"),  # 11 m, within the datasheet range, for one frame at 1 m
+])
+def test_one_implausible_frame_does_not_change_the_throttle(bad_cm, reason):
+    # 2 s at 100 Hz over ground that rises and falls 20 cm around 1 m, so the height hold works throughout.
+    heights_cm = [round(100 + 20 * math.sin(2 * math.pi * k / 200)) for k in range(200)]
+    frames = [(20_000 + k * 10_000, encode_frame(h, 1000)) for k, h in enumerate(heights_cm)]
+    bad_at = 100  # the frame right at a control tick: the one the tick would fly on
+    assert frames[bad_at][0] % 20_000 == 0
+    with_bad = frames[:bad_at] + [(frames[bad_at][0], encode_frame(bad_cm, 1000))] + frames[bad_at + 1:]
+    without = frames[:bad_at] + frames[bad_at + 1:]
+    before = DROPS[f"tfmini.{reason}"]
+    assert _throttle_flown(with_bad) == _throttle_flown(without)
+    assert DROPS[f"tfmini.{reason}"] == before + 1

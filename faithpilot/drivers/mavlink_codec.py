@@ -9,6 +9,7 @@ counted drops, and whatever pymavlink raises on hostile input is caught at this 
 from __future__ import annotations
 
 import io
+import math
 from typing import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -21,6 +22,9 @@ MAV_MODE_FLAG_SAFETY_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 0x80
 RC_NO_CHANGE = 0
 RC_OVERRIDE_CHANNELS = 18
 _MARKERS = frozenset((mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2))
+#: Float fields that must be finite: a message with a NaN or infinite one is dropped here (counted as
+#: "non_finite_<type>"), so no consumer flies on it.
+FINITE_FIELDS = {"ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")}
 #: Messages whose streams faithpilot asks for, by REQUEST_DATA_STREAM id and by message id.
 STREAMS = {
     "ATTITUDE": (mavlink.MAV_DATA_STREAM_EXTRA1, mavlink.MAVLINK_MSG_ID_ATTITUDE),
@@ -87,6 +91,10 @@ class MavlinkCodec:
                 self._drop_byte("bad_frame")
                 continue
             del buf[:total]
+            kind = message.get_type()
+            if not all(math.isfinite(getattr(message, f)) for f in FINITE_FIELDS.get(kind, ())):
+                self._count(f"non_finite_{kind.lower()}")
+                continue
             return message
         return None
 

@@ -60,6 +60,8 @@ class TfminiSettings(Section):
     min_strength: int = Field(100, ge=0, le=65535)
     #: Distance from the lidar to the bottom of the landing gear, m (subtracted).
     mount_offset_m: float = Field(0.0, ge=-1.0, le=1.0)
+    #: A reading farther from the last accepted one than this rate allows is dropped (a spike), m/s.
+    max_rate_mps: float = Field(5.0, gt=0.0, le=100.0)
     #: Seconds between attempts to reopen the port after it vanished (USB-UART unplugged).
     reconnect_interval_s: float = Field(1.0, gt=0.0, le=60.0)
 

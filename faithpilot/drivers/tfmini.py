@@ -10,11 +10,13 @@ from faithpilot.clock import monotonic_us, sleep
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.serial_transport import SerialTransport
 from faithpilot.drivers.settings import TfminiSettings
-from faithpilot.drivers.tfmini_codec import NEED_DATA, TfminiDecoder, frame_rate_command
+from faithpilot.drivers.tfmini_codec import NEED_DATA, RateGate, TfminiDecoder, frame_rate_command
 
 log = structlog.get_logger()
 
 SOURCE = "tfmini"
+#: The sensors' factory frame rate, Hz, when frame_rate_hz leaves it alone.
+DEFAULT_FRAME_RATE_HZ = 100
 
 #: on_range(distance_m or None, receive time in monotonic µs). None: the sensor answered but has no usable reading.
 OnRange = Callable[[float | None, int], None]
@@ -24,6 +26,7 @@ class TfminiSource:
     def __init__(self, settings: TfminiSettings):
         self.settings = settings
         self.decoder = TfminiDecoder(settings.min_strength, settings.model, SOURCE)
+        self.rate_gate = RateGate(settings.max_rate_mps, 1.0 / (settings.frame_rate_hz or DEFAULT_FRAME_RATE_HZ), SOURCE)
         self.connected = False
         self.frames = 0
         self.last_error: str | None = None
@@ -54,10 +57,20 @@ class TfminiSource:
             await sleep(self.settings.reconnect_interval_s)
 
     async def _pump(self, transport: SerialTransport, on_range: OnRange) -> None:
-        offset_m = self.settings.mount_offset_m
         while chunk := await transport.read():
             t_us = monotonic_us()  # one stamp per chunk: its frames arrived together
-            self.decoder.receive_data(chunk)
-            while (frame := self.decoder.next_event()) is not NEED_DATA:
-                self.frames += 1
-                on_range(None if frame.distance_m is None else frame.distance_m - offset_m, t_us)
+            for distance_m in self.readings(chunk, t_us):
+                on_range(distance_m, t_us)
+
+    def readings(self, chunk: bytes, t_us: int) -> list[float | None]:
+        """The height above the gear (m) of every frame completed by `chunk` received at `t_us`; None for a frame
+        without a usable reading (outside the datasheet range, weak, or an implausible jump: each counted)."""
+        self.decoder.receive_data(chunk)
+        out: list[float | None] = []
+        while (frame := self.decoder.next_event()) is not NEED_DATA:
+            self.frames += 1
+            distance_m = frame.distance_m
+            if distance_m is not None and not self.rate_gate.accept(distance_m, t_us):
+                distance_m = None
+            out.append(None if distance_m is None else distance_m - self.settings.mount_offset_m)
+        return out

@@ -4,8 +4,10 @@ Data frames: `59 59 Dist_L Dist_H Str_L Str_H B6 B7 Sum`, sum = low byte of the 
 Commands (TFmini-S/Plus): `5A len id payload... sum`. Facts: hardware_protocols.md §C.
 
 `TfminiDecoder` follows h11's shape: `receive_data(bytes)` buffers, `next_event()` returns one `RangeFrame` or
-`NEED_DATA`. A checksum-valid frame whose reading is unusable (no target, too weak, saturated) is still returned,
-with `distance_m = None`, because it proves the sensor is alive; broken frames and garbage are dropped and counted.
+`NEED_DATA`. A checksum-valid frame whose reading is unusable (no target, too weak, saturated, outside the model's
+datasheet range) is still returned, with `distance_m = None`, because it proves the sensor is alive; broken frames
+and garbage are dropped and counted. `RateGate` drops readings that moved implausibly fast (it needs receive times,
+which the transport has).
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ COMMAND_HEADER: Final = 0x5A
 MODELS: Final = ("tfmini", "tfmini-s", "tfmini-plus")
 
 # Distance codes that are not distances: 0 (Plus: no target / weak), 0xFFFF (S: -1 weak), 0xFFFC (S: -4 ambient
-# saturation); ArduPilot also treats >= 32768 as out of range.
+# saturation), and 0x7FFF and above (ArduPilot treats >= 32768 as out of range; 0x7FFF = 327.67 m was seen flown).
 _INVALID_DISTANCE_CM: Final = frozenset({0, 0xFFFF, 0xFFFC})
-_MAX_DISTANCE_CM: Final = 32768
+_FIRST_INVALID_HIGH_CM: Final = 0x7FFF
 _STRENGTH_SATURATED: Final = 0xFFFF
+#: Datasheet measuring range per model, cm (fact sheet C): a reading outside it is not a measurement.
+RANGE_CM: Final = {"tfmini": (30, 1200), "tfmini-s": (10, 1200), "tfmini-plus": (10, 1200)}
 
-DROP_REASONS: Final = ("bad_checksum", "invalid_distance", "weak_signal", "saturated_signal", "garbage_bytes")
+DROP_REASONS: Final = ("bad_checksum", "invalid_distance", "out_of_range", "weak_signal", "saturated_signal",
+                       "garbage_bytes", "implausible_rate")
 
 
 class _NeedData:
@@ -46,7 +51,7 @@ class RangeFrame:
     strength: int
     #: °C on the TFmini-S/Plus; None on the original TFmini (bytes 6/7 are its range mode)
     temperature_c: float | None
-    #: why distance_m is None: "invalid_distance", "weak_signal" or "saturated_signal"; None for a good reading
+    #: why distance_m is None: "invalid_distance", "out_of_range", "weak_signal" or "saturated_signal"; None when good
     reason: str | None = None
 
 
@@ -62,6 +67,7 @@ class TfminiDecoder:
             raise ValueError(f"min_strength {min_strength} outside 0..65535")
         self.min_strength = min_strength
         self.has_temperature = model != "tfmini"
+        self.range_cm = RANGE_CM[model]
         self.source = source
         self.counters: Counter[str] = Counter()
         self._buffer = bytearray()
@@ -101,8 +107,10 @@ class TfminiDecoder:
             reason = "saturated_signal"
         elif strength < self.min_strength:
             reason = "weak_signal"
-        elif distance_cm in _INVALID_DISTANCE_CM or distance_cm >= _MAX_DISTANCE_CM:
+        elif distance_cm in _INVALID_DISTANCE_CM or distance_cm >= _FIRST_INVALID_HIGH_CM:
             reason = "invalid_distance"
+        elif not self.range_cm[0] <= distance_cm <= self.range_cm[1]:
+            reason = "out_of_range"
         else:
             return RangeFrame(distance_cm / 100.0, strength, temperature_c)
         self._drop(reason, 1)
@@ -112,6 +120,38 @@ class TfminiDecoder:
         if n > 0:
             self.counters[reason] += n
             count_drop(self.source, reason, n)
+
+
+class RateGate:
+    """Drops a reading that lies farther from the last accepted one than `max_rate_mps` allows, counted as
+    "implausible_rate" under `source`: a lone spike (a stray return, a corrupt frame with a lucky checksum) is never
+    flown.
+
+    The allowance grows with the time since the last accepted reading, so a real step of the ground (a table edge
+    under the vehicle) is accepted step / max_rate_mps seconds later instead of never. Frames read in one chunk share
+    one receive time; two frames are never closer than `min_interval_s` (one frame period of the sensor).
+    """
+
+    def __init__(self, max_rate_mps: float, min_interval_s: float, source: str = "tfmini"):
+        if not max_rate_mps > 0 or not min_interval_s > 0:
+            raise ValueError(f"RateGate needs max_rate_mps > 0 and min_interval_s > 0, "
+                             f"got {max_rate_mps} and {min_interval_s}")
+        self.max_rate_mps = max_rate_mps
+        self.min_interval_s = min_interval_s
+        self.source = source
+        self.dropped = 0
+        self._last: tuple[float, int] | None = None  # (distance m, receive time µs) of the last accepted reading
+
+    def accept(self, distance_m: float, t_us: int) -> bool:
+        if self._last is not None:
+            last_m, last_us = self._last
+            elapsed_s = max((t_us - last_us) * 1e-6, self.min_interval_s)
+            if abs(distance_m - last_m) > self.max_rate_mps * elapsed_s:
+                self.dropped += 1
+                count_drop(self.source, "implausible_rate")
+                return False
+        self._last = (distance_m, t_us)
+        return True
 
 
 # ---------------------------------------------------------------------------------------------- commands
