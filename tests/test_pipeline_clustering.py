@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from faithpilot.pipeline.clustering import cluster, core_labels_within_eps
+from faithpilot.pipeline.clustering import NOISE, cluster, core_labels_within_eps, dbscan
 from faithpilot.pipeline.obstacles import OBSTACLE_DTYPE, detect_obstacles, join_silhouettes
 from faithpilot.pipeline.settings import ClusteringSettings, ObstacleSettings
 from faithpilot.types import FLOW_DTYPE, make_flow
@@ -204,3 +204,155 @@ def test_y_weight_joins_the_fragments_of_an_upright_obstacle():
     assert split[0] >= 0 and split[0] != split[ys.size - 1]
     assert joined[0] >= 0 and joined[0] == joined[ys.size - 1]
     assert joined[-1] >= 0 and joined[-1] != joined[0]
+
+
+# ----- the grid DBSCAN against scikit-learn's ------------------------------------------------------------------------
+def assert_same_dbscan(points, eps, labels, core, ref_labels, ref_core):
+    """The same DBSCAN result up to border-point ties and label permutation: equal core sets, the same partition of
+    the core points, the same noise, and every border point in a cluster with a core point within eps of it."""
+    assert labels.shape == core.shape == ref_labels.shape == (points.shape[0],)
+    differ = np.flatnonzero(core != ref_core)
+    assert differ.size == 0, f"core points differ at {differ[:10]} (of {differ.size})"
+    c, nc = np.flatnonzero(core), np.flatnonzero(~core)
+    assert (labels[c] >= 0).all() and (ref_labels[c] >= 0).all()
+    pairs = np.unique(np.c_[labels[c], ref_labels[c]], axis=0)
+    assert len(pairs) == np.unique(labels[c]).size == np.unique(ref_labels[c]).size, "core partitions differ"
+    assert np.array_equal(np.unique(labels[labels >= 0]), np.arange(np.unique(labels[c]).size))
+    noise = labels[nc] == NOISE
+    assert np.array_equal(noise, ref_labels[nc] == NOISE), "noise points differ"
+    within = ((points[nc, None, :] - points[None, c, :]) ** 2).sum(axis=2) <= eps * eps
+    assert np.array_equal(noise, ~within.any(axis=1)), "a point within eps of a core point is noise, or the reverse"
+    own = (within & (labels[c][None, :] == labels[nc][:, None])).any(axis=1)
+    assert own[~noise].all(), f"border points {nc[~noise & ~own][:10]} have no core point of their cluster within eps"
+
+
+def random_scene(rng, eps, n_clumps=6, n_noise=150):
+    """Clumps about eps wide, uniform noise, exact duplicates, and a lattice of points exactly eps apart (eps and the
+    lattice are dyadic, so their distances are exact)."""
+    parts = [rng.normal(rng.uniform(0, 2, 3), eps * rng.uniform(0.3, 1.5), (rng.integers(5, 120), 3))
+             for _ in range(n_clumps)]
+    parts.append(rng.uniform(0, 2, (n_noise, 3)))
+    lattice = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), axis=-1).reshape(-1, 3) * eps + 3.0
+    parts.append(lattice[rng.random(len(lattice)) < 0.7])
+    points = np.concatenate(parts)
+    points = np.concatenate([points, points[rng.integers(0, len(points), 40)]])  # duplicates
+    return points[rng.permutation(len(points))]
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("eps, min_samples", [(0.125, 5), (0.25, 20), (0.0625, 2), (0.5, 30)])
+def test_grid_dbscan_matches_sklearn_on_random_scenes(seed, eps, min_samples):
+    points = random_scene(np.random.default_rng(seed), eps)
+    labels, core = dbscan(points, eps, min_samples, "grid")
+    ref_labels, ref_core = dbscan(points, eps, min_samples, "sklearn")
+    assert ref_core.any() and (~ref_core).any()
+    assert_same_dbscan(points, eps, labels, core, ref_labels, ref_core)
+
+
+def test_grid_dbscan_counts_points_exactly_eps_apart_and_duplicates():
+    # A row of points 0.25 apart: each has 3 within eps (itself and both neighbours; the ends 2). Duplicates count.
+    row = np.c_[np.arange(6) * 0.25, np.zeros(6), np.zeros(6)]
+    labels, core = dbscan(row, 0.25, 3, "grid")
+    assert core.tolist() == [False, True, True, True, True, False] and labels.tolist() == [0] * 6
+    labels, core = dbscan(np.r_[row[:1], row[:1], row[3:4]], 0.25, 2, "grid")
+    assert core.tolist() == [True, True, False] and labels.tolist() == [0, 0, NOISE]
+
+
+@pytest.mark.parametrize("points", [np.zeros((0, 3)), np.zeros((1, 3)), np.ones((30, 3)),
+                                    np.c_[np.zeros(50), np.zeros(50), np.linspace(0, 1e9, 50)]])
+def test_grid_dbscan_degenerate_inputs_match_sklearn(points):
+    # One spot, one point, none, and a spread too wide for eps-wide cells (the grid widens its cells).
+    for eps, min_samples in ((0.1, 2), (3e7, 3)):
+        assert_same_dbscan(points, eps, *dbscan(points, eps, min_samples, "grid"),
+                           *dbscan(points, eps, min_samples, "sklearn"))
+
+
+def test_same_dbscan_check_can_fail():
+    points = random_scene(np.random.default_rng(9), 0.125)
+    labels, core = dbscan(points, 0.125, 5, "sklearn")
+    two = [np.flatnonzero(core & (labels == k))[0] for k in (0, 1)]
+    border = np.flatnonzero(~core & (labels >= 0))[0]
+    demoted, merged, stray = core.copy(), labels.copy(), labels.copy()
+    demoted[two[0]] = False
+    merged[labels == 1] = 0
+    merged[labels > 1] -= 1
+    stray[border] = next(k for k in range(labels.max() + 1) if k != labels[border]
+                         and not (core & (labels == k) & (((points - points[border]) ** 2).sum(axis=1) <= 0.125 ** 2)).any())
+    for bad_labels, bad_core, message in ((labels, demoted, "core points differ"), (merged, core, "partitions"),
+                                          (stray, core, "border points")):
+        with pytest.raises(AssertionError, match=message):
+            assert_same_dbscan(points, 0.125, bad_labels, bad_core, labels, core)
+
+
+def test_dbscan_backend_is_validated():
+    with pytest.raises(ValueError, match="backend"):
+        ClusteringSettings(backend="kdtree")
+    with pytest.raises(ValueError, match="backend"):
+        dbscan(np.zeros((3, 3)), 0.1, 2, "kdtree")
+
+
+def _with_clustering(**update):
+    from faithpilot.config import FaithpilotConfig
+
+    config = FaithpilotConfig()
+    pipeline = config.pipeline.model_copy(update={"clustering": config.pipeline.clustering.model_copy(update=update)})
+    return config.model_copy(update={"pipeline": pipeline})
+
+
+def _recorded_dbscan_calls(monkeypatch, events, imu, batch_us, config):
+    """The (points, eps, min_samples) of every DBSCAN call of a pipeline run over the events."""
+    import faithpilot.pipeline.clustering as clustering_mod
+    from faithpilot.bench.batch import batches
+    from faithpilot.pipeline.batch import PipelineState, run_batch
+
+    calls = []
+
+    def recording(points, eps, min_samples, backend):
+        calls.append((points.copy(), eps, min_samples))
+        return real(points, eps, min_samples, backend)
+
+    real = clustering_mod.dbscan
+    monkeypatch.setattr(clustering_mod, "dbscan", recording)
+    state = PipelineState.create(config)
+    t0, t1 = int(events["t_us"][0]), int(events["t_us"][-1]) + 1
+    for _, batch in batches(events, t0, t1, batch_us):
+        run_batch(batch, imu, state, config)
+    return calls
+
+
+def test_grid_dbscan_matches_sklearn_on_the_features_of_a_simulated_approach(monkeypatch):
+    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.camera import CameraModel
+    from faithpilot.config import FaithpilotConfig
+
+    config = FaithpilotConfig()
+    events = approach_events(CameraModel.from_settings(config.camera), ApproachScene(cell_px=8.0), 0, 300_000,
+                             jitter_us=20.0, seed=1)
+    calls = _recorded_dbscan_calls(monkeypatch, events, still_imu(0, 300_000), 20_000, config)
+    assert len(calls) >= 10 and max(len(p) for p, _, _ in calls) >= 500
+    for points, eps, min_samples in calls:
+        assert_same_dbscan(points, eps, *dbscan(points, eps, min_samples, "grid"),
+                           *dbscan(points, eps, min_samples, "sklearn"))
+
+
+def test_grid_dbscan_matches_sklearn_on_the_features_of_a_real_recording(monkeypatch, shared_data):
+    from faithpilot.types import IMU_DTYPE, make_events
+
+    folder = shared_data / "real" / "davis240c_roll_disk"
+    raw = np.loadtxt(folder / "events.txt", max_rows=60_000)
+    events = make_events(np.rint(raw[:, 0] * 1e6).astype(np.int64), raw[:, 1], raw[:, 2], np.where(raw[:, 3] > 0, 1, -1))
+    raw_imu = np.loadtxt(folder / "imu.txt")
+    imu = np.zeros(len(raw_imu), dtype=IMU_DTYPE)
+    imu["t_us"] = np.rint(raw_imu[:, 0] * 1e6)
+    for k, name in enumerate(("ax_mps2", "ay_mps2", "az_mps2", "gx_radps", "gy_radps", "gz_radps")):
+        imu[name] = raw_imu[:, k + 1]
+    # 20 ms batches of ~2 000 events give 10-40 candidate vectors: smaller clusters than the default's too.
+    clustered = 0
+    for min_samples in (20, 4):
+        calls = _recorded_dbscan_calls(monkeypatch, events, imu, 20_000, _with_clustering(min_samples=min_samples))
+        assert len(calls) >= 10
+        for points, eps, ms in calls:
+            labels, core = dbscan(points, eps, ms, "grid")
+            assert_same_dbscan(points, eps, labels, core, *dbscan(points, eps, ms, "sklearn"))
+            clustered += core.any()
+    assert clustered >= 5

@@ -1,22 +1,30 @@
-"""Obstacle clustering: scikit-learn DBSCAN on (x/width, y/height, ttc_weight · z-scored TTC).
+"""Obstacle clustering: DBSCAN on (x/width, y/height, ttc_weight · z-scored TTC).
 
 Differences from the reference (faith_reference.md §4.2-4.3), on purpose: y takes part (a pole and the floor below
 it are different objects); TTC is in seconds from both flow components; a constant TTC z-scores to 0 instead of NaN;
 DBSCAN is the textbook one (border points join their cluster).
+
+Two DBSCAN backends (pipeline.clustering.backend): "grid", an exact DBSCAN in numba over a grid of eps-wide cells
+(about 0.1 ms for 400 points), and "sklearn", scikit-learn's, the reference its tests compare against (a fixed cost
+of milliseconds per call).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from sklearn.cluster import DBSCAN
 
 from faithpilot.jit import njit
 from faithpilot.pipeline.settings import ClusteringSettings
+from faithpilot.queues import count_drop
 from faithpilot.types import FLOW_DTYPE
 
 NOISE = -1
-#: Cells per axis of the core-point grid at most (so at most ~1e6 cells); wider spreads get wider cells.
-_MAX_CELLS_PER_AXIS = 100
+#: Cells per axis at most, so that a cell's key (c0 * d1 + c1) * d2 + c2 fits an int64; wider spreads get wider
+#: cells (never narrower than eps, so the 27 cells around a point still cover its eps-ball).
+_MAX_CELLS_PER_AXIS = 1 << 20
+#: Cells are this much wider than eps: floating-point rounding in (p - lo) / cell can then never put two points
+#: within eps of each other two cells apart.
+_CELL_MARGIN = 1.0 + 1e-6
 
 
 #: The 27 cell offsets of a query's neighbourhood, its own cell first (most hits are there).
@@ -25,49 +33,208 @@ _OFFSETS = np.array(sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) fo
 
 
 @njit
-def _core_within_eps_kernel(points, cores, core_labels, eps, cell, offsets, out):
+def _grid(points, eps):
+    """Bucket points into cells at least eps wide: (lo, cell, dims, order, cell_keys, cell_start).
+
+    order sorts the points by cell; cell_keys are the occupied cells' keys, ascending; the points of occupied cell
+    k are order[cell_start[k]:cell_start[k + 1]]. Only occupied cells are stored, however wide the spread.
+    """
+    n = points.shape[0]
+    lo = np.empty(3)
+    cell = np.empty(3)
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        lo[a] = points[:, a].min()
+        spread = points[:, a].max() - lo[a]
+        cell[a] = max(eps * _CELL_MARGIN, spread / (_MAX_CELLS_PER_AXIS - 1))
+        dims[a] = np.int64(spread / cell[a]) + 1
+    keys = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        c0 = np.int64((points[j, 0] - lo[0]) / cell[0])
+        c1 = np.int64((points[j, 1] - lo[1]) / cell[1])
+        c2 = np.int64((points[j, 2] - lo[2]) / cell[2])
+        keys[j] = (c0 * dims[1] + c1) * dims[2] + c2
+    order = np.argsort(keys, kind="mergesort")
+    n_cells = 0
+    for m in range(n):
+        if m == 0 or keys[order[m]] != keys[order[m - 1]]:
+            n_cells += 1
+    cell_keys = np.empty(n_cells, dtype=np.int64)
+    cell_start = np.empty(n_cells + 1, dtype=np.int64)
+    k = -1
+    for m in range(n):
+        if m == 0 or keys[order[m]] != keys[order[m - 1]]:
+            k += 1
+            cell_keys[k] = keys[order[m]]
+            cell_start[k] = m
+    cell_start[n_cells] = n
+    return lo, cell, dims, order, cell_keys, cell_start
+
+
+@njit
+def _neighbour_cells(p0, p1, p2, lo, cell, dims, cell_keys, offsets, out):
+    """Fill out with the indices (into cell_keys) of the occupied cells around point p, own cell first; their count."""
+    f0 = np.floor((p0 - lo[0]) / cell[0])
+    f1 = np.floor((p1 - lo[1]) / cell[1])
+    f2 = np.floor((p2 - lo[2]) / cell[2])
+    # A point more than a cell outside the grid has no neighbour cell (and its float would not fit an int64).
+    if not (-1.0 <= f0 <= dims[0] and -1.0 <= f1 <= dims[1] and -1.0 <= f2 <= dims[2]):
+        return 0
+    q0, q1, q2 = np.int64(f0), np.int64(f1), np.int64(f2)
+    count = 0
+    for o in range(offsets.shape[0]):
+        c0, c1, c2 = q0 + offsets[o, 0], q1 + offsets[o, 1], q2 + offsets[o, 2]
+        if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
+            continue
+        key = (c0 * dims[1] + c1) * dims[2] + c2
+        k = np.searchsorted(cell_keys, key)
+        if k < cell_keys.shape[0] and cell_keys[k] == key:
+            out[count] = k
+            count += 1
+    return count
+
+
+@njit
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@njit
+def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
+    """Exact DBSCAN (Euclidean, inclusive eps, min_samples counting the point itself) into labels and is_core.
+
+    Clusters are numbered in the order of their lowest-index core point, and a border point takes the lowest label
+    among the clusters whose core points reach it: both as scikit-learn's DBSCAN, which expands clusters one after
+    another in that order and labels a border point when the first one reaches it.
+    """
+    n = points.shape[0]
+    lo, cell, dims, order, cell_keys, cell_start = _grid(points, eps)
+    n_cells = cell_keys.shape[0]
+    # Work in cell order (each cell's points contiguous); s is a point's position in that order.
+    ps = np.empty((n, 3))
+    for s in range(n):
+        ps[s] = points[order[s]]
+    neighbours = np.empty((n_cells, offsets.shape[0]), dtype=np.int64)
+    n_neighbours = np.empty(n_cells, dtype=np.int64)
+    for k in range(n_cells):
+        s = cell_start[k]
+        n_neighbours[k] = _neighbour_cells(ps[s, 0], ps[s, 1], ps[s, 2], lo, cell, dims, cell_keys, offsets,
+                                           neighbours[k])
+    eps2 = eps * eps
+    core = np.zeros(n, dtype=np.bool_)
+    for k in range(n_cells):
+        for s in range(cell_start[k], cell_start[k + 1]):
+            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
+            count = 0
+            for b in range(n_neighbours[k]):
+                kk = neighbours[k, b]
+                for t in range(cell_start[kk], cell_start[kk + 1]):
+                    d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                        count += 1
+                if count >= min_samples:
+                    break
+            core[s] = count >= min_samples
+    # Core points within eps of each other share a cluster: union-find over the core pairs.
+    parent = np.arange(n)
+    for k in range(n_cells):
+        for s in range(cell_start[k], cell_start[k + 1]):
+            if not core[s]:
+                continue
+            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
+            for b in range(n_neighbours[k]):
+                kk = neighbours[k, b]
+                for t in range(cell_start[kk], cell_start[kk + 1]):
+                    if t <= s or not core[t]:
+                        continue
+                    ra, rb = _find(parent, s), _find(parent, t)
+                    if ra == rb:  # already joined: no need to measure
+                        continue
+                    d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                        parent[max(ra, rb)] = min(ra, rb)
+    position = np.empty(n, dtype=np.int64)
+    for s in range(n):
+        position[order[s]] = s
+    root_label = np.full(n, NOISE, dtype=np.int64)
+    n_clusters = 0
+    for i in range(n):
+        s = position[i]
+        is_core[i] = core[s]
+        labels[i] = NOISE
+        if core[s]:
+            r = _find(parent, s)
+            if root_label[r] == NOISE:
+                root_label[r] = n_clusters
+                n_clusters += 1
+            labels[i] = root_label[r]
+    for k in range(n_cells):
+        for s in range(cell_start[k], cell_start[k + 1]):
+            if core[s]:
+                continue
+            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
+            best = NOISE
+            for b in range(n_neighbours[k]):
+                kk = neighbours[k, b]
+                for t in range(cell_start[kk], cell_start[kk + 1]):
+                    if not core[t]:
+                        continue
+                    d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
+                    label = labels[order[t]]
+                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2 and (best == NOISE or label < best):
+                        best = label
+            labels[order[s]] = best
+
+
+def dbscan(points: np.ndarray, eps: float, min_samples: int, backend: str = "grid") -> tuple[np.ndarray, np.ndarray]:
+    """DBSCAN of (n, 3) points: int64 labels 0..K-1 (NOISE for noise) and the bool core-point mask.
+
+    backend "grid": _dbscan_kernel; "sklearn": scikit-learn's DBSCAN (ball tree), imported on first use.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"dbscan: points must have shape (n, 3), got {points.shape}")
+    n = points.shape[0]
+    if backend not in ("grid", "sklearn"):
+        raise ValueError(f"dbscan: backend must be 'grid' or 'sklearn', got {backend!r}")
+    labels = np.full(n, NOISE, dtype=np.int64)
+    core = np.zeros(n, dtype=bool)
+    if n == 0:
+        return labels, core
+    if backend == "sklearn":
+        from sklearn.cluster import DBSCAN
+
+        db = DBSCAN(eps=eps, min_samples=min_samples, algorithm="ball_tree").fit(points)
+        core[db.core_sample_indices_] = True
+        return db.labels_.astype(np.int64), core
+    _dbscan_kernel(points, float(eps), np.int64(min_samples), _OFFSETS, labels, core)
+    return labels, core
+
+
+@njit
+def _core_within_eps_kernel(points, cores, core_labels, eps, offsets, out):
     """out[i] = the label of a core point within eps of points[i] (the first found, own cell first), else NOISE.
 
     DBSCAN itself gives a border point the cluster of whichever core reaches it first, so any core within eps is a
-    valid answer. Cores are bucketed in a dense grid of cells at least eps wide per axis: 27 cells cover the ball.
+    valid answer.
     """
-    n_cores = cores.shape[0]
-    lo = np.empty(3)
-    dims = np.empty(3, dtype=np.int64)
-    for a in range(3):
-        lo[a] = cores[:, a].min()
-        dims[a] = np.int64((cores[:, a].max() - lo[a]) / cell[a]) + 1
-    key = np.empty(n_cores, dtype=np.int64)
-    for j in range(n_cores):
-        c0 = np.int64((cores[j, 0] - lo[0]) / cell[0])
-        c1 = np.int64((cores[j, 1] - lo[1]) / cell[1])
-        c2 = np.int64((cores[j, 2] - lo[2]) / cell[2])
-        key[j] = (c0 * dims[1] + c1) * dims[2] + c2
-    order = np.argsort(key)
-    start = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.int64)
-    for j in range(n_cores):
-        start[key[j] + 1] += 1
-    for k in range(1, start.shape[0]):
-        start[k] += start[k - 1]
+    lo, cell, dims, order, cell_keys, cell_start = _grid(cores, eps)
+    found = np.empty(offsets.shape[0], dtype=np.int64)
     eps2 = eps * eps
     for i in range(points.shape[0]):
         p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
-        q0 = np.int64(np.floor((p0 - lo[0]) / cell[0]))
-        q1 = np.int64(np.floor((p1 - lo[1]) / cell[1]))
-        q2 = np.int64(np.floor((p2 - lo[2]) / cell[2]))
-        label = -1
-        for o in range(offsets.shape[0]):
-            c0, c1, c2 = q0 + offsets[o, 0], q1 + offsets[o, 1], q2 + offsets[o, 2]
-            if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
-                continue
-            k = (c0 * dims[1] + c1) * dims[2] + c2
-            for m in range(start[k], start[k + 1]):
+        label = NOISE
+        for b in range(_neighbour_cells(p0, p1, p2, lo, cell, dims, cell_keys, offsets, found)):
+            for m in range(cell_start[found[b]], cell_start[found[b] + 1]):
                 j = order[m]
                 d0, d1, d2 = p0 - cores[j, 0], p1 - cores[j, 1], p2 - cores[j, 2]
                 if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
                     label = core_labels[j]
                     break
-            if label >= 0:
+            if label != NOISE:
                 break
         out[i] = label
 
@@ -77,10 +244,8 @@ def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: n
     out = np.full(points.shape[0], NOISE, dtype=np.int64)
     if cores.shape[0] == 0 or points.shape[0] == 0:
         return out
-    # Cells never narrower than eps, so a query's 27 cells cover its eps-ball; wider only to bound the grid's size.
-    cell = np.maximum(float(eps), (cores.max(axis=0) - cores.min(axis=0)) / (_MAX_CELLS_PER_AXIS - 1))
     _core_within_eps_kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(cores, dtype=np.float64),
-                            np.ascontiguousarray(core_labels, dtype=np.int64), float(eps), cell, _OFFSETS, out)
+                            np.ascontiguousarray(core_labels, dtype=np.int64), float(eps), _OFFSETS, out)
     return out
 
 
@@ -118,9 +283,9 @@ def _validate(flow: np.ndarray, ttc_s: np.ndarray, width_px: float, height_px: f
 def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
     """int64 cluster label per flow vector, 0..K-1, or -1 (noise, excluded TTC, magnitude outlier).
 
-    DBSCAN runs on an even stride of at most settings.max_points candidates, so its cost stays bounded, with
-    min_samples scaled by the sampled fraction; every other candidate takes the label of a sampled core point within
-    eps, as a border point would (NOISE if there is none).
+    DBSCAN (settings.backend) runs on an even stride of at most settings.max_points candidates, so its cost stays
+    bounded, with min_samples scaled by the sampled fraction; every other candidate takes the label of a sampled core
+    point within eps, as a border point would (NOISE if there is none), and is counted as clustering.vectors_shed.
     """
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
     _validate(flow, ttc_s, width_px, height_px)
@@ -133,13 +298,13 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
     sample = points[::stride]
     # A 1-in-stride sample has 1/stride of the points in each eps-ball: scale min_samples to keep the density cut.
     min_samples = max(2, round(settings.min_samples * sample.shape[0] / idx.size))
-    db = DBSCAN(eps=settings.eps, min_samples=min_samples, algorithm="ball_tree").fit(sample)
+    sample_labels, core = dbscan(sample, settings.eps, min_samples, settings.backend)
     if stride == 1:
-        labels[idx] = db.labels_
+        labels[idx] = sample_labels
         return labels
-    core = db.core_sample_indices_
-    sub_labels = core_labels_within_eps(points, sample[core], db.labels_[core], settings.eps)
+    count_drop("clustering", "vectors_shed", idx.size - sample.shape[0])
+    sub_labels = core_labels_within_eps(points, sample[core], sample_labels[core], settings.eps)
     # Sampled points keep DBSCAN's own verdict (a border point reachable from two clusters may differ).
-    sub_labels[::stride] = db.labels_
+    sub_labels[::stride] = sample_labels
     labels[idx] = sub_labels
     return labels

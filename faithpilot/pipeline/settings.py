@@ -153,6 +153,9 @@ class ClusteringSettings(Section):
     #: their nearest core point within eps; min_samples is scaled by the sample fraction (same density cut, floor 2).
     #: Reference: no cap.
     max_points: int = Field(1000, ge=50, le=100_000)
+    #: DBSCAN implementation (pipeline.clustering.dbscan): "grid" = exact DBSCAN in numba on a grid of eps-wide
+    #: cells, "sklearn" = scikit-learn's (the reference; same core points and clusters, ms of fixed cost per call).
+    backend: Literal["grid", "sklearn"] = "grid"
 
 
 class ObstacleSettings(Section):
