@@ -13,6 +13,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("sim",): ("faithpilot.sim.closed_loop", "closed-loop simulated flight at a pole (no hardware needed)"),
     ("replay",): ("faithpilot.replay", "re-run the pipeline and state machine on a recording or an ODA trial"),
     ("check-config",): ("faithpilot.config_cli", "validate a config file and exit"),
+    ("warm-up",): ("faithpilot.warmup_cli", "compile every kernel into numba's cache before the flight process starts"),
     ("bench", "foe"): ("faithpilot.bench.foe", "FOE estimators on flow with a known FOE (the paper's Table I)"),
     ("bench", "flow"): ("faithpilot.bench.flow", "plane-fit throughput and accuracy on moving edges"),
     ("bench", "batch"): ("faithpilot.bench.batch", "one batch through every pipeline stage, timed per stage"),

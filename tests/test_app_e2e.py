@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
 from faithpilot.bench.latency import TwinRig, fly_rig, pilot_frame
 from faithpilot.camera import CameraModel
 from faithpilot.config import FaithpilotConfig

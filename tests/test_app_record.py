@@ -32,7 +32,7 @@ pipeline_timeout_ms = 600
 
 def approach_devices(config):
     """A pole 5 m ahead at 2 m/s in front of a wall twice as far on the right as on the left (as test_app_e2e)."""
-    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.bench.latency import TwinRig
     from faithpilot.camera import CameraModel
 

@@ -157,7 +157,7 @@ async def fly_rig(rig: TwinRig, seconds: float, during=None, stats: FlightStats 
 # ----- the benchmark ------------------------------------------------------------------------------------------------
 def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
     """~`rate_eps` events/s: the pole approach of `bench batch` plus uniform background events to reach the rate."""
-    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.camera import CameraModel
 
     camera = CameraModel.from_settings(config.camera)

@@ -421,8 +421,10 @@ class Dvs240Decoder:
         self._carry = bytes(data[usable:])
         words = np.frombuffer(data, dtype="<u2", count=usable // 2)
         words.flags.writeable = False  # one kernel signature whether the bytes came from bytes or a buffer
-        events = np.empty(words.shape[0], dtype=EVENT_DTYPE)
-        imu = np.zeros(words.shape[0] // 4 + 1, dtype=IMU_DTYPE)  # a valid sample takes >= 5 words
+        # Two rows at least: numba types a column of a 0- or 1-row array as contiguous, of a longer one as strided,
+        # so the open's `feed(b"")` would load a signature no transfer uses, and the first one would compile.
+        events = np.empty(max(words.shape[0], 2), dtype=EVENT_DTYPE)
+        imu = np.zeros(words.shape[0] // 4 + 2, dtype=IMU_DTYPE)  # a valid sample takes >= 5 words
         before = self._counters[:_DROP_COUNTERS].copy()
         n_ev, n_imu = _decode_words(
             words, self._state, self._counters, self._columns, self._rows, self._invert_xy, self._imu_sign,

@@ -31,7 +31,7 @@ def _expanding_field(rng: np.random.Generator, foe_x_px: float, foe_y_px: float,
 
 def warm_up(config: FaithpilotConfig) -> float:
     """Call every pipeline kernel once; returns the seconds it took (compile or cache load)."""
-    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.pipeline.batch import PipelineState, run_batch
     from faithpilot.pipeline.clustering import cluster
     from faithpilot.pipeline.foe import METHODS, FoeTracker, estimate_flow

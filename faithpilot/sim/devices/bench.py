@@ -8,8 +8,8 @@ front of a wall (the same analytic scene as `faithpilot bench batch`) in real ti
 
 from __future__ import annotations
 
+from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
 from faithpilot.app import Devices, build_devices
-from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
 from faithpilot.bench.latency import EventFeeder, encode_chunks
 from faithpilot.camera import CameraModel
 from faithpilot.config import FaithpilotConfig
