@@ -1,13 +1,15 @@
-"""`faithpilot replay FILE`: re-run the pipeline and the state machine on a recording, or the pipeline on a dataset.
+"""`faithpilot replay PATH`: re-run the pipeline and the state machine on a recording, or the pipeline on a dataset.
 
 Inputs it reads:
 - a faithpilot recording (.npz, faithpilot.recording): every call the flight logic saw is fed again, in order, to a
   fresh FlightCore and PipelineState built from the recorded config; the replayed transitions and RC frames are
   compared with the recorded ones (they must be identical: both are deterministic and seeded);
-- an ODA trial folder (dvs.csv, imu.csv, optionally optitrack.csv, ODA dataset layout): events are cut into
-  pipeline.batch_ms batches with their IMU samples; with mocap, each batch's FOE is scored against the true course
-  (faithpilot.sim.trajectory.foe_truth, undistorted pixels);
-- an AEDAT4 file (.aedat4, read with the `aedat` package): events (and IMU when present) as the ODA folder.
+- a dataset, any format faithpilot.event_io.read_any reads (an Event Camera Dataset folder, an ODA trial folder,
+  jAER AEDAT 2.0, cAER AEDAT 3.1, AEDAT4): events are cut into pipeline.batch_ms batches with their IMU samples and
+  run through the pipeline; it prints (and with --plot draws) the FOE, the flow and the collision decision of every
+  batch. The camera intrinsics come from --calib, else the folder's calib.txt, else the config's [camera] section;
+  --camera-from-imu overrides pipeline.derotation.camera_from_imu. With an ODA folder's mocap, each batch's FOE is
+  scored against the true course (faithpilot.sim.trajectory.foe_truth, undistorted pixels).
 """
 
 from __future__ import annotations
@@ -33,8 +35,6 @@ from faithpilot.recording import (
     transition_dicts,
 )
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
-
-G_MPS2 = 9.80665
 
 
 # ----- recordings --------------------------------------------------------------------------------------------------
@@ -107,44 +107,6 @@ def compare(recording: Recording, replayed: ReplayResult) -> list[str]:
 
 
 # ----- datasets ----------------------------------------------------------------------------------------------------
-def _decoder_failure(exc: BaseException) -> bool:
-    """The `aedat` decoder reports a bad file as RuntimeError, or, for some corrupt headers, as a Rust panic
-    (pyo3's PanicException, a BaseException so that `except Exception` misses it)."""
-    return isinstance(exc, RuntimeError) or type(exc).__name__ == "PanicException"
-
-
-def read_aedat4(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """An AEDAT4 file -> (EVENT_DTYPE, IMU_DTYPE), times in µs; IMU converted from g and deg/s, axes kept in the
-    camera IMU's frame (as imu.csv of an ODA folder); ValueError naming the file when the decoder refuses it."""
-    import aedat
-
-    events, imus = [], []
-    try:
-        for packet in aedat.Decoder(Path(path)):
-            if "events" in packet:
-                e = packet["events"]  # fields t (u8 µs), x, y (u2), on (bool, titled "p")
-                out = np.empty(len(e), dtype=EVENT_DTYPE)
-                out["t_us"], out["x"], out["y"] = e["t"], e["x"], e["y"]
-                out["p"] = np.where(e["on"], 1, -1)
-                events.append(out)
-            elif "imus" in packet:
-                m = packet["imus"]  # float32 fields in g, deg/s and °C; widen before scaling
-                out = np.empty(len(m), dtype=IMU_DTYPE)
-                out["t_us"] = m["t"]
-                for axis in "xyz":
-                    out[f"a{axis}_mps2"] = m[f"accelerometer_{axis}"].astype(np.float64) * G_MPS2
-                    out[f"g{axis}_radps"] = np.radians(m[f"gyroscope_{axis}"].astype(np.float64))
-                out["temp_c"] = m["temperature"]
-                imus.append(out)
-    except BaseException as exc:
-        if not _decoder_failure(exc):
-            raise
-        raise ValueError(f"{path}: not a readable AEDAT4 file ({exc})") from exc
-    ev = np.concatenate(events) if events else np.zeros(0, EVENT_DTYPE)
-    imu = np.concatenate(imus) if imus else np.zeros(0, IMU_DTYPE)
-    return ev[np.argsort(ev["t_us"], kind="stable")], imu[np.argsort(imu["t_us"], kind="stable")]
-
-
 @dataclass
 class DatasetReplay:
     batches: np.ndarray  # BATCH_DTYPE, t_us = batch end
@@ -186,33 +148,69 @@ def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig
     return DatasetReplay(rows, np.column_stack([tx, ty]), error)
 
 
-def load_oda_folder(folder: Path) -> tuple[np.ndarray, np.ndarray, object]:
-    """An ODA trial folder -> (events from dvs.csv, imu from imu.csv, mocap trajectory or None)."""
-    from faithpilot.sim.oda import read_dvs_csv, read_imu_csv
-
-    dvs = folder / "dvs.csv"
-    if not dvs.is_file():
-        raise ValueError(f"{folder}: no dvs.csv (the ODA layout needs dvs.csv, imu.csv and optionally optitrack.csv)")
-    events = read_dvs_csv(dvs)
-    imu = read_imu_csv(folder / "imu.csv") if (folder / "imu.csv").is_file() else np.zeros(0, IMU_DTYPE)
-    mocap = None
-    if (folder / "optitrack.csv").is_file():
-        from faithpilot.sim.trajectory import OdaTrajectory
-
-        mocap = OdaTrajectory.from_csv(folder / "optitrack.csv")
-    return events, imu, mocap
-
-
 # ----- CLI ---------------------------------------------------------------------------------------------------------
 def add_arguments(parser) -> None:
-    parser.add_argument("path", help="recording (.npz), ODA trial folder (dvs.csv, imu.csv, optitrack.csv) or .aedat4")
+    from faithpilot.event_io import FORMATS_READ
+
+    parser.add_argument("path", help=f"what to replay: {FORMATS_READ}")
     parser.add_argument("--config", help="config file for a dataset replay (recordings carry their own config)")
     parser.add_argument("--use-config", action="store_true", help="replay a recording with --config instead of its own")
+    parser.add_argument("--calib", type=Path, help="camera intrinsics of a dataset, an Event Camera Dataset calib.txt "
+                        "(fx fy cx cy k1 k2 p1 p2 k3); default: the folder's calib.txt, else the config's [camera]")
+    parser.add_argument("--camera-from-imu", help="IMU-to-camera axes of a dataset, written with '=' as in "
+                        "--camera-from-imu=-x,-y,+z (a value starting with '-' would be taken for an option); "
+                        "overrides pipeline.derotation.camera_from_imu")
+    parser.add_argument("--plot", type=Path, help="PNG of a dataset replay: FOE x/y, flow vectors and collision "
+                        "flags per batch")
 
 
-def _print_dataset(result: DatasetReplay) -> None:
+def dataset_config(config: FaithpilotConfig, calib, calib_source: str | None,
+                   camera_from_imu: str | None) -> tuple[FaithpilotConfig, list[str]]:
+    """The config a dataset replays with: `calib` (an event_io.EcdCalib, or None for the config's [camera]) as the
+    camera, `camera_from_imu` ("-x,-y,+z", or None) as pipeline.derotation.camera_from_imu; and one line per choice.
+    ConfigError (naming the key) when the result is not a valid config."""
+    from dataclasses import asdict
+
+    from faithpilot.config import parse_config
+    from faithpilot.event_io import calib_camera
+
+    data = config.model_dump()
+    if calib is not None:
+        data["camera"] = asdict(calib_camera(calib, config.camera.width_px, config.camera.height_px))
+    if camera_from_imu is not None:
+        data["pipeline"]["derotation"]["camera_from_imu"] = [axis.strip() for axis in camera_from_imu.split(",")]
+    config = parse_config(data, "faithpilot replay --calib/--camera-from-imu")
+    c = config.camera
+    notes = [
+        f"camera: fx {c.fx_px:g} fy {c.fy_px:g} cx {c.cx_px:g} cy {c.cy_px:g} px, k1 {c.k1:g} k2 {c.k2:g}, "
+        f"{c.width_px} x {c.height_px} (from {calib_source or 'the config [camera] section'})",
+        f"IMU-to-camera axes: camera_from_imu = {list(config.pipeline.derotation.camera_from_imu)} "
+        f"(from {'--camera-from-imu' if camera_from_imu is not None else 'pipeline.derotation.camera_from_imu'})",
+    ]
+    return config, notes
+
+
+def _foe_side(x_px: float, y_px: float, width_px: int, height_px: int) -> str:
+    if not math.isfinite(x_px):
+        return "none"
+    if 0 <= x_px <= width_px - 1 and 0 <= y_px <= height_px - 1:
+        return "in view"
+    return "left" if x_px < 0 else "right" if x_px > width_px - 1 else "above" if y_px < 0 else "below"
+
+
+def print_dataset(result: DatasetReplay, config: FaithpilotConfig, t0_us: int) -> None:
+    """Every batch's decision, then the totals."""
     b = result.batches
+    w, h = config.camera.width_px, config.camera.height_px
+    sides = [_foe_side(x, y, w, h) for x, y in zip(b["foe_x_px"], b["foe_y_px"])]
+    print("   t (s)  events   flow  FOE x px  FOE y px  where     TTC s  collision  roll")
+    for row, side in zip(b, sides):
+        print(f"{(row['t_us'] - t0_us) * 1e-6:8.3f} {row['events_stop'] - row['events_start']:7d} {row['n_flow']:6d} "
+              f"{row['foe_x_px']:9.1f} {row['foe_y_px']:9.1f}  {side:<8} {row['ttc_s']:6.2f}  "
+              f"{'YES' if row['collision'] else 'no':>9}  {int(row['roll_direction']):+d}")
+    counts = {side: sides.count(side) for side in ("in view", "left", "right", "above", "below", "none")}
     print(f"batches: {len(b)}, flow vectors: {int(b['n_flow'].sum())}, collision batches: {int(b['collision'].sum())}")
+    print("FOE: " + ", ".join(f"{name} {n}" for name, n in counts.items()) + f" (of {len(b)} batches)")
     if result.course_error_deg is not None:
         err = result.course_error_deg[np.isfinite(result.course_error_deg)]
         if err.size:
@@ -222,29 +220,85 @@ def _print_dataset(result: DatasetReplay) -> None:
             print("FOE course error vs mocap: no batch with both an estimate and a forward course")
 
 
-def run(args) -> int:
-    from faithpilot.logs import configure_logging
+def plot_dataset(result: DatasetReplay, config: FaithpilotConfig, t0_us: int, out: Path, title: str) -> None:
+    """Three panels over time: FOE x and y (with the view's edges), flow vectors per batch, collision flags."""
+    import matplotlib
 
-    configure_logging("console", "warning")
-    path = Path(args.path)
-    try:
-        config = load_config(args.config)
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    try:
-        if path.is_dir():
-            events, imu, mocap = load_oda_folder(path)
-            _print_dataset(replay_dataset(events, imu, config, mocap))
-            return 0
-        if path.suffix == ".aedat4":
-            events, imu = read_aedat4(path)
-            _print_dataset(replay_dataset(events, imu, config))
-            return 0
-        recording = load_recording(path)
-    except (ValueError, OSError) as exc:
-        print(f"faithpilot replay: {exc}", file=sys.stderr)
-        return 2
+    matplotlib.use("Agg")  # files only
+    import matplotlib.pyplot as plt
+
+    b = result.batches
+    t_s = (b["t_us"] - t0_us) * 1e-6
+    fig, (ax_foe, ax_flow, ax_hit) = plt.subplots(3, 1, figsize=(9, 7), sharex=True,
+                                                  gridspec_kw={"height_ratios": [3, 2, 1]})
+    ax_foe.plot(t_s, b["foe_x_px"], ".-", label="FOE x")
+    ax_foe.plot(t_s, b["foe_y_px"], ".-", label="FOE y")
+    for edge, style, name in ((config.camera.width_px - 1, "--", "view edge x"),
+                              (config.camera.height_px - 1, ":", "view edge y")):
+        ax_foe.axhline(edge, color="grey", linestyle=style, linewidth=0.8, label=f"{name} ({edge} px)")
+    ax_foe.axhline(0, color="grey", linewidth=0.8, label="view edge 0 px")
+    ax_foe.set_ylabel("FOE (undistorted px)")
+    ax_foe.legend(loc="best", fontsize="small")
+    ax_flow.bar(t_s, b["n_flow"], width=config.pipeline.batch_ms * 1e-3 * 0.9, label="flow vectors")
+    ax_flow.set_ylabel("flow vectors / batch")
+    ax_flow.legend(loc="best", fontsize="small")
+    ax_hit.step(t_s, b["collision"].astype(int), where="post", color="red", label="collision decided")
+    ax_hit.set_yticks([0, 1], ["no", "yes"])
+    ax_hit.set_ylabel("collision")
+    ax_hit.set_xlabel("time since the first event (s)")
+    ax_hit.legend(loc="best", fontsize="small")
+    for ax in (ax_foe, ax_flow):
+        ax.tick_params(labelbottom=True)
+        ax.set_xlabel("time since the first event (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def _is_recording(path: Path) -> bool:
+    """A faithpilot recording is a .npz, a zip archive: anything else goes to the dataset readers (a random file is
+    refused by them with the list of formats, never handed to numpy's loader)."""
+    from faithpilot.event_io import ZIP_MAGIC
+
+    if not path.is_file():
+        return False
+    with path.open("rb") as f:
+        return f.read(len(ZIP_MAGIC)) == ZIP_MAGIC
+
+
+def _run_dataset(args, path: Path, config: FaithpilotConfig) -> int:
+    from faithpilot.event_io import read_any, read_ecd_calib
+
+    events, imu, extras = read_any(path)
+    if args.calib is not None:
+        calib, source = read_ecd_calib(args.calib), f"--calib {args.calib}"
+    elif extras.get("calib") is not None:
+        calib, source = extras["calib"], str(path / "calib.txt")
+    elif path.is_dir() and (path / "calib.txt").is_file():
+        calib, source = read_ecd_calib(path / "calib.txt"), str(path / "calib.txt")
+    else:
+        calib, source = None, None
+    config, notes = dataset_config(config, calib, source, args.camera_from_imu)
+    t0_us = int(events["t_us"][0]) if events.size else 0
+    span_s = (int(events["t_us"][-1]) - t0_us) * 1e-6 if events.size else 0.0
+    print(f"{path}: {extras['format']}{' ' + extras['chip'] if 'chip' in extras else ''}, {events.size} events over "
+          f"{span_s:.3f} s, {imu.size} IMU samples (axes: {extras['imu_axes']})")
+    skipped = {k: v for k, v in extras.get("skipped", {}).items() if v}
+    if skipped:
+        print("skipped: " + ", ".join(f"{k} {v}" for k, v in skipped.items()))
+    print(*notes, sep="\n")
+    result = replay_dataset(events, imu, config, extras.get("mocap"))
+    print_dataset(result, config, t0_us)
+    if args.plot is not None:
+        plot_dataset(result, config, t0_us, args.plot, f"faithpilot replay {path.name}")
+        print(f"plot: {args.plot}")
+    return 0
+
+
+def _run_recording(args, path: Path, config: FaithpilotConfig) -> int:
+    recording = load_recording(path)
     result = replay_recording(recording, config if args.use_config else None)
     for tr in result.transitions:
         print(f"{tr['t_us'] * 1e-6:8.3f} s  {tr['source']:>8} -> {tr['target']:<8} {tr['cause']}")
@@ -258,3 +312,24 @@ def run(args) -> int:
     print(f"replay identical: {len(result.transitions)} transitions, {len(result.rc_out)} RC commands, "
           f"{len(result.batches)} batches")
     return 0
+
+
+def run(args) -> int:
+    from faithpilot.logs import configure_logging
+
+    configure_logging("console", "warning")
+    path = Path(args.path)
+    try:
+        config = load_config(args.config)
+        if _is_recording(path):
+            if args.calib is not None or args.camera_from_imu is not None or args.plot is not None:
+                raise ValueError(f"{path}: a recording replays with its own config: --calib, --camera-from-imu and "
+                                 f"--plot are for datasets")
+            return _run_recording(args, path, config)
+        return _run_dataset(args, path, config)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        print(f"faithpilot replay: {exc}", file=sys.stderr)
+        return 2

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from faithpilot.cli import main
-from faithpilot.replay import read_aedat4
+from faithpilot.event_io import read_aedat4
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 
 MAGIC = b"#!AER-DAT4.0\r\n"
@@ -186,10 +186,12 @@ def test_a_file_that_is_not_aedat4_is_refused_with_a_reason(tmp_path, kind, caps
     assert str(path) in str(info.value)
     if kind == "aedat3":
         assert "wrong magic number" in str(info.value)
-    # The command reports it as it reports other bad inputs: one line on stderr, exit status 2.
+    # The command reports it as it reports other bad inputs: one line on stderr, exit status 2. It tells the format
+    # by the magic line, so an AEDAT 3.1 magic line is read (and refused) as AEDAT 3.1, whatever the suffix.
     assert main(["replay", str(path)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"faithpilot replay: {path}: not a readable AEDAT4 file") and "Traceback" not in err
+    expected = "AEDAT 3.1 header without its #!END-HEADER line" if kind == "aedat3" else "not a readable AEDAT4 file"
+    assert err.startswith(f"faithpilot replay: {path}: ") and expected in err and "Traceback" not in err
 
 
 def test_a_missing_file_is_refused_with_a_reason(tmp_path, capsys):

@@ -112,7 +112,8 @@ def test_bad_files_are_refused_with_a_reason(tmp_path):
 
 
 def test_oda_folder_replays_with_foe_scored_against_mocap(shared_data, tmp_path):
-    from faithpilot.replay import load_oda_folder, replay_dataset
+    from faithpilot.event_io import load_oda_folder
+    from faithpilot.replay import replay_dataset
     from faithpilot.sim.oda import simulate_trial
 
     # The real dvs.csv is not shipped: render 0.3 s of trial 3 into the ODA layout, then read it back as a real one.
@@ -148,3 +149,64 @@ def test_the_flight_process_path_records_each_pipeline_batch(tmp_path):
     assert rec.batch_inputs(1)[0]["t_us"].tolist() == [20]
     with pytest.raises(RuntimeError, match="recording_pipeline"):
         core.observe_decision(30, _Result(True).decision)
+
+
+@pytest.mark.parametrize("name", ["junk.npz", "junk.bin", "junk.aedat"])
+def test_replay_of_random_bytes_says_what_the_file_is_not_and_what_is_read(tmp_path, capsys, name):
+    from faithpilot.cli import main
+    from faithpilot.event_io import FORMATS_READ
+
+    path = tmp_path / name
+    path.write_bytes(np.random.default_rng(7).bytes(2000))
+    assert main(["replay", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"faithpilot replay: {path}: not an AEDAT file") and "not a zip archive" in err
+    assert FORMATS_READ in err and "pickle" not in err and "Traceback" not in err
+
+
+def test_dataset_config_takes_the_calibration_and_the_imu_axes():
+    from faithpilot.event_io import EcdCalib
+    from faithpilot.replay import dataset_config
+
+    config, notes = dataset_config(FaithpilotConfig(), EcdCalib(199.5, 198.25, 132.75, 110.5, -0.37, 0.15),
+                                   "calib.txt", "+y, -x, +z")
+    c = config.camera
+    assert (c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.k1, c.k2) == (199.5, 198.25, 132.75, 110.5, -0.37, 0.15)
+    assert config.pipeline.derotation.camera_from_imu == ("+y", "-x", "+z")
+    assert "(from calib.txt)" in notes[0] and "(from --camera-from-imu)" in notes[1]
+    default, notes = dataset_config(FaithpilotConfig(), None, None, None)
+    assert default == FaithpilotConfig()
+    assert "config [camera] section" in notes[0] and "pipeline.derotation.camera_from_imu)" in notes[1]
+
+
+def test_replay_plays_an_event_camera_dataset_folder_with_options(tmp_path, capsys):
+    from faithpilot.cli import main
+    from faithpilot.event_io import EcdCalib, write_ecd_folder
+
+    rng = np.random.default_rng(2)
+    n = 4000
+    events = make_events(np.sort(rng.integers(0, 100_000, n)), rng.integers(0, 240, n), rng.integers(0, 180, n),
+                         rng.choice([-1, 1], n))
+    imu = np.zeros(50, IMU_DTYPE)
+    imu["t_us"] = np.arange(50) * 2000
+    imu["ay_mps2"] = -9.81
+    write_ecd_folder(tmp_path / "ecd", events, imu, calib=EcdCalib(200.0, 200.0, 120.0, 90.0, -0.3, 0.1))
+    write_ecd_folder(tmp_path / "other", events[:1], calib=EcdCalib(250.0, 250.0, 118.0, 88.0))
+    out = tmp_path / "plot.png"
+    # The folder's calib.txt is used unless --calib names another.
+    assert main(["replay", str(tmp_path / "ecd"), "--camera-from-imu=+y,-x,+z", "--plot", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"{tmp_path / 'ecd'}: ecd, 4000 events" in text and "50 IMU samples" in text
+    assert f"fx 200 fy 200 cx 120 cy 90 px, k1 -0.3 k2 0.1, 240 x 180 (from {tmp_path / 'ecd' / 'calib.txt'})" in text
+    assert "camera_from_imu = ['+y', '-x', '+z'] (from --camera-from-imu)" in text
+    assert "batches: 5," in text and text.count(" no  ") + text.count(" YES  ") == 5  # 100 ms in 20 ms batches
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["replay", str(tmp_path / "ecd"), "--calib", str(tmp_path / "other" / "calib.txt")]) == 0
+    assert f"fx 250 fy 250 cx 118 cy 88 px, k1 0 k2 0, 240 x 180 (from --calib {tmp_path / 'other'}" in \
+        capsys.readouterr().out
+    # Bad options are refused with the key or the reason, exit status 2.
+    assert main(["replay", str(tmp_path / "ecd"), "--camera-from-imu=-x,-x,+z"]) == 2
+    assert "camera_from_imu = ['-x', '-x', '+z']: must name each of x, y, z once" in capsys.readouterr().err
+    (tmp_path / "tangential.txt").write_text("200 200 120 90 -0.3 0.1 0.001 0 0\n")
+    assert main(["replay", str(tmp_path / "ecd"), "--calib", str(tmp_path / "tangential.txt")]) == 2
+    assert "p1 = 0.001" in capsys.readouterr().err
