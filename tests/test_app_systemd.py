@@ -1,6 +1,7 @@
 """The shipped systemd unit and udev rule say what the flight process relies on."""
 
 import configparser
+import re
 import shutil
 import subprocess
 import sys
@@ -18,6 +19,20 @@ def unit():
     return parser
 
 
+def service_directives() -> dict[str, list[str]]:
+    """[Service] key -> every value in order (DeviceAllow= and SystemCallFilter= repeat; configparser keeps one)."""
+    out: dict[str, list[str]] = {}
+    section = None
+    for line in (SYSTEMD / "faithpilot.service").read_text().splitlines():
+        line = line.strip()
+        if line.startswith("["):
+            section = line
+        elif section == "[Service]" and line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            out.setdefault(key, []).append(value)
+    return out
+
+
 def test_unit_is_notify_with_watchdog_restart_and_unprivileged_user():
     service = unit()["Service"]
     assert service["Type"] == "notify"
@@ -28,12 +43,62 @@ def test_unit_is_notify_with_watchdog_restart_and_unprivileged_user():
     assert service["RestartPreventExitStatus"] == "2"  # a bad config does not restart-loop
 
 
-def test_udev_rule_covers_camera_and_serial_ports():
+def test_unit_drops_what_the_process_does_not_need():
+    d = service_directives()
+    one = {k: v[-1] for k, v in d.items()}
+    assert one["CapabilityBoundingSet"] == "" and one["AmbientCapabilities"] == ""  # no capability at all
+    for key in ("NoNewPrivileges", "PrivateTmp", "PrivateMounts", "ProtectHome", "ProtectKernelTunables",
+                "ProtectKernelModules", "ProtectKernelLogs", "ProtectControlGroups", "ProtectClock", "ProtectHostname",
+                "RestrictNamespaces", "LockPersonality", "RestrictRealtime", "RestrictSUIDSGID", "RemoveIPC"):
+        assert one.get(key) == "yes", key
+    assert one["ProtectSystem"] == "strict" and one["ProtectProc"] == "invisible" and one["UMask"] == "0077"
+    assert one["IPAddressDeny"] == "any" and one["SystemCallArchitectures"] == "native"
+    assert d["SystemCallFilter"] == ["@system-service", "~@privileged @resources"]
+    assert one["SystemCallErrorNumber"] == "EPERM"
+    assert set(one["RestrictAddressFamilies"].split()) == {"AF_UNIX", "AF_NETLINK"}  # notify socket, libusb hotplug
+
+
+def test_unit_keeps_what_the_process_needs():
+    d = service_directives()
+    one = {k: v[-1] for k, v in d.items()}
+    # The camera through usbfs (pyusb) and the serial ports; nothing else under /dev.
+    assert one["DevicePolicy"] == "closed"
+    assert {"char-usb_device rw", "char-ttyAMA rw", "char-ttyUSB rw", "char-ttyACM rw"} <= set(d["DeviceAllow"])
+    # numba's kernel cache lives in the (writable) cache directory, outside the installed package.
+    assert one["CacheDirectory"] == "faithpilot"
+    assert "NUMBA_CACHE_DIR=/var/cache/faithpilot/numba" in d["Environment"]
+    # JIT code must be mapped executable, re-plugs arrive over netlink, the devices must stay visible.
+    for key in ("MemoryDenyWriteExecute", "PrivateNetwork", "PrivateDevices", "ProcSubset"):
+        assert key not in d, key
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_security_exposure_at_most_3():
+    result = subprocess.run(["systemd-analyze", "security", "--offline=true", str(SYSTEMD / "faithpilot.service")],
+                            capture_output=True, text=True)
+    match = re.search(r"Overall exposure level for faithpilot\.service: ([0-9.]+)", result.stdout + result.stderr)
+    assert match, result.stdout + result.stderr
+    assert float(match.group(1)) <= 3.0
+
+
+def _udev_rules() -> list[str]:
     rules = (SYSTEMD / "99-faithpilot.rules").read_text()
-    live = [line for line in rules.splitlines() if line and not line.startswith("#")]
+    return [line for line in rules.splitlines() if line and not line.startswith("#")]
+
+
+def test_udev_rule_covers_camera_and_serial_ports():
+    live = _udev_rules()
     assert any('ATTR{idVendor}=="152a"' in line and 'GROUP="faithpilot"' in line for line in live)
     for port in ("ttyAMA0", "ttyAMA1", "ttyAMA2"):
         assert any(f'KERNEL=="{port}"' in line and 'GROUP="faithpilot"' in line for line in live)
+
+
+def test_udev_rule_matches_only_the_dvs240_and_only_tty_devices():
+    live = _udev_rules()
+    usb = [line for line in live if 'ATTR{idVendor}=="152a"' in line]
+    assert usb and all('ATTR{idProduct}=="841a"' in line for line in usb)  # not every iniVation device
+    ttys = [line for line in live if 'KERNEL=="tty' in line]
+    assert len(ttys) == 3 and all(line.startswith('SUBSYSTEM=="tty", ') for line in ttys)
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
