@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import importlib
-import os
 import signal
 import statistics
 from collections import Counter
@@ -77,23 +76,41 @@ class Devices:
     pipeline: Callable[[np.ndarray, np.ndarray], Any] | None = None
 
 
+#: The config key that points faithpilot at each device, by device task name.
+DEVICE_CONFIG_KEYS = {
+    "camera": "drivers.dvs.vendor_id / product_id",
+    "rangefinder": "drivers.tfmini.port",
+    "flight_controller": "drivers.flight_controller.port",
+    "pilot_receiver": "drivers.crsf.port",
+}
+
+
 def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
-    """The real devices from the config. Every device is looked for now: the camera and TFMini drivers would
-    otherwise wait for a missing device forever (they reconnect after a loss in flight, which is what they are for)."""
+    """The real devices from the config. Every device is looked for now, and every missing one is named at once:
+    the camera and TFMini drivers would otherwise wait for a missing device forever (they reconnect after a loss in
+    flight, which is what they are for)."""
+    from faithpilot.drivers.discovery import serial_port_problem
     from faithpilot.drivers.dvs240 import Dvs240Source, default_backend, find_cameras
 
     d = config.drivers
-    ports = {"iNav": d.flight_controller.port, "TFMini": d.tfmini.port}
+    ports = {"iNav": ("flight_controller", d.flight_controller.port), "TFMini": ("rangefinder", d.tfmini.port)}
     if d.flight_controller.backend == "mavlink":
-        ports["CRSF receiver"] = d.crsf.port
-    for name, port in ports.items():
-        if not os.path.exists(port):
-            raise DeviceMissing(f"{name}: serial port {port!r} does not exist")
-    backend = usb_backend or default_backend()
-    cameras = find_cameras(backend)
-    if not any(c.supported for c in cameras):
-        others = "; ".join(f"{c.product_id:04x}: {c.note}" for c in cameras)
-        raise DeviceMissing(f"DVS240: no supported camera (VID {d.dvs.vendor_id:04x}) on USB" + (f" ({others})" if others else ""))
+        ports["CRSF receiver"] = ("pilot_receiver", d.crsf.port)
+    problems = [f"{name}: serial port {port!r} {problem} (set {DEVICE_CONFIG_KEYS[device]})"
+                for name, (device, port) in ports.items() if (problem := serial_port_problem(port))]
+    try:
+        backend = usb_backend or default_backend()
+        cameras = find_cameras(backend)
+    except DeviceMissing as exc:
+        problems.append(f"DVS240: {exc}")
+    else:
+        if not any(c.supported for c in cameras):
+            others = "; ".join(f"{c.product_id:04x}: {c.note}" for c in cameras)
+            problems.append(f"DVS240: no supported camera (VID {d.dvs.vendor_id:04x}) on USB"
+                            + (f" ({others})" if others else "")
+                            + f" (check its cable and udev rule; {DEVICE_CONFIG_KEYS['camera']} name it)")
+    if problems:
+        raise DeviceMissing("\n".join(problems))
     from faithpilot.drivers.tfmini import TfminiSource
 
     camera = Dvs240Source(d.dvs, backend)
@@ -196,6 +213,21 @@ class _Stop(Exception):
     """Raised by the stop watcher to end the TaskGroup on purpose."""
 
 
+class DeviceLost(DeviceMissing):
+    """A device task ended in flight: which device, the config key that points at it, and why."""
+
+    def __init__(self, device: str, cause: str):
+        self.device, self.config_key, self.cause = device, DEVICE_CONFIG_KEYS[device], cause
+        super().__init__(f"{device} ({self.config_key}): {cause}")
+
+
+def leaf_exceptions(exc: BaseException) -> list[BaseException]:
+    """The exceptions inside (nested) exception groups, or `exc` itself: what a TaskGroup's failure is made of."""
+    if isinstance(exc, BaseExceptionGroup):
+        return [leaf for inner in exc.exceptions for leaf in leaf_exceptions(inner)]
+    return [exc]
+
+
 class FlightProcess:
     def __init__(
         self,
@@ -223,6 +255,8 @@ class FlightProcess:
         self._pending_latency: list[tuple[int, int]] = []
         self._finished = False  # once released for good, nothing is sent again
         self._released = False
+        #: The devices whose loss ended the flight (DeviceLost), for the last line of `faithpilot run`.
+        self.lost_devices: list[DeviceMissing] = []
 
     # ----- device callbacks (on the loop thread) ----------------------------------------------------------------
     def _on_camera(self, events: np.ndarray, imu: np.ndarray) -> None:
@@ -348,14 +382,18 @@ class FlightProcess:
         raise _Stop
 
     async def _device(self, name: str, coro) -> None:
+        """Run a device task; when it ends, name the device and the cause (a driver's own TaskGroup wraps its
+        errors in an ExceptionGroup, whose text says only "unhandled errors in a TaskGroup")."""
         try:
             await coro
-        except DeviceMissing:
+        except Exception as exc:  # the TaskGroup ends the flight
+            causes = leaf_exceptions(exc)
+            missing = [cause for cause in causes if isinstance(cause, DeviceMissing)]
+            if missing:
+                raise DeviceLost(name, "; ".join(map(str, missing))) from exc
+            log.exception("device_task_failed", device=name, error="; ".join(map(repr, causes)))
             raise
-        except Exception as exc:  # name the device in the log; the TaskGroup ends the flight
-            log.exception("device_task_failed", device=name, error=str(exc))
-            raise
-        raise DeviceMissing(f"{name}: its driver stopped")
+        raise DeviceLost(name, "its driver stopped")
 
     async def run(self, stop: asyncio.Event | None = None) -> int:
         """Fly until `stop` is set, SIGTERM, or an error. Returns the process exit code."""
@@ -385,11 +423,13 @@ class FlightProcess:
             code = EXIT_OK
         except* DeviceMissing as group:
             code = EXIT_DEVICE_MISSING
-            for exc in group.exceptions:
-                log.error("device_missing", error=str(exc))
+            for exc in leaf_exceptions(group):
+                self.lost_devices.append(exc)
+                fields = {"device": exc.device, "config_key": exc.config_key} if isinstance(exc, DeviceLost) else {}
+                log.error("device_missing", error=str(exc), **fields)
         except* Exception as group:
             code = EXIT_ERROR
-            for exc in group.exceptions:
+            for exc in leaf_exceptions(group):
                 log.error("flight_failed", error=repr(exc), exc_info=exc)
         finally:
             # Every way out passes here, cancellation and KeyboardInterrupt included.
@@ -429,8 +469,10 @@ async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: fl
     try:
         devices = factory(config)
     except DeviceMissing as exc:
-        log.error("device_missing", error=str(exc))
-        print(f"faithpilot run: {exc}", flush=True)
+        for line in str(exc).splitlines():
+            log.error("device_missing", error=line)
+        print("faithpilot run: cannot start, missing:\n" + "\n".join(f"  {line}" for line in str(exc).splitlines()),
+              flush=True)
         return EXIT_DEVICE_MISSING
     recorder = None
     if record is None:
@@ -449,7 +491,8 @@ async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: fl
         if recorder is not None:
             _save_recording(recorder, record, process)
     if code == EXIT_DEVICE_MISSING:
-        print("faithpilot run: a device is missing (see the device_missing log line)", flush=True)
+        lost = "\n".join(f"  {exc}" for exc in process.lost_devices)
+        print(f"faithpilot run: the flight ended because a device was lost:\n{lost}", flush=True)
     return code
 
 

@@ -63,7 +63,8 @@ def test_missing_device_exits_3_with_a_message(tmp_path):
     proc, _ = start(tmp_path, "--devices", "test_app_fakes:make_devices_missing")
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3
-    assert "/dev/nonexistent" in err and "device is missing" in out
+    assert "/dev/nonexistent" in err and "a device was lost" in out
+    assert "flight_controller (drivers.flight_controller.port): fake iNav: cannot open serial port '/dev/nonexistent'" in out
 
 
 def test_missing_serial_port_exits_3(tmp_path):
@@ -71,7 +72,10 @@ def test_missing_serial_port_exits_3(tmp_path):
     proc, _ = start(tmp_path)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 3, err[-3000:]
-    assert "iNav: serial port '/dev/ttyAMA0' does not exist" in out
+    # Every missing device at once, each with the key that names it.
+    assert "iNav: serial port '/dev/ttyAMA0' does not exist (set drivers.flight_controller.port)" in out
+    assert "TFMini: serial port '/dev/ttyAMA1' does not exist (set drivers.tfmini.port)" in out
+    assert "DVS240: no supported camera" in out
 
 
 def test_no_camera_on_this_machine_exits_3(tmp_path):

@@ -15,7 +15,7 @@ def test_devices_list_shows_the_fake_camera(capsys, tmp_path):
     assert rc == 0
     assert "152a:841a  serial 00000216  firmware 6  ok: DAVIS FX3" in out
     assert f"tfmini             {tmp_path}" in out and "present" in out
-    assert "/dev/ttyAMA0             missing" in out
+    assert "/dev/ttyAMA0             does not exist" in out
 
 
 def test_devices_list_names_an_unsupported_camera(capsys):

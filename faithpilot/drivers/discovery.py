@@ -34,20 +34,20 @@ def _camera_lines(backend) -> list[str]:
     ]
 
 
+def serial_port_problem(path: str) -> str | None:
+    """Why the serial port at `path` cannot be used (it does not exist, no permission), or None when it can."""
+    if not os.path.exists(path):
+        return "does not exist"
+    if not os.access(path, os.R_OK | os.W_OK):
+        return "is there, but this user may not read and write it (add the user to the dialout group)"
+    return None
+
+
 def _port_lines(config) -> list[str]:
     drivers = config.drivers
     ports = [("tfmini", drivers.tfmini.port), ("flight controller", drivers.flight_controller.port),
              ("crsf receiver", drivers.crsf.port)]
-    lines = []
-    for name, path in ports:
-        if not os.path.exists(path):
-            state = "missing"
-        elif not os.access(path, os.R_OK | os.W_OK):
-            state = "present, no read/write permission (add the user to the dialout group)"
-        else:
-            state = "present"
-        lines.append(f"  {name:<18} {path:<24} {state}")
-    return lines
+    return [f"  {name:<18} {path:<24} {serial_port_problem(path) or 'present'}" for name, path in ports]
 
 
 def run(args, backend=None) -> int:
