@@ -11,7 +11,7 @@ import sys
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("run",): ("faithpilot.app", "fly: the flight process (onboard, or on the bench against simulated devices)"),
     ("sim",): ("faithpilot.sim.closed_loop", "closed-loop simulated flight at a pole (no hardware needed)"),
-    ("replay",): ("faithpilot.replay", "re-run the pipeline and state machine on a recording or an ODA trial"),
+    ("replay",): ("faithpilot.replay", "re-run a recording, or play a dataset (ECD, AEDAT 2/3.1/4, ODA)"),
     ("check-config",): ("faithpilot.config_cli", "validate a config file and exit"),
     ("warm-up",): ("faithpilot.warmup_cli", "compile every kernel into numba's cache before the flight process starts"),
     ("bench", "foe"): ("faithpilot.bench.foe", "FOE estimators on flow with a known FOE (the paper's Table I)"),

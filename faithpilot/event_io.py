@@ -402,8 +402,9 @@ def read_aedat2(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """A jAER AEDAT 2.0 file from a DAVIS240 -> (EVENT_DTYPE, IMU_DTYPE, extras).
 
     Events: x mirrored as jAER shows them (x = 239 - raw), y as image rows top-down (y = 179 - raw: jAER counts from
-    the bottom), t the file's µs timestamps (not shifted to start at 0). IMU: each sample is 7 consecutive words
-    (ax, ay, az, temperature, gx, gy, gz) sharing one timestamp, scaled by the header's full scales, with jAER's
+    the bottom), t the file's µs timestamps (not shifted to start at 0; a wrap of the 32-bit clock is unrolled).
+    IMU: each sample is 7 consecutive words (ax, ay, az, temperature, gx, gy, gz) sharing one timestamp, scaled by
+    the header's full scales, with jAER's
     camera-view signs (ax = -raw, ay = +raw, az = +raw, gx = -raw, gy = +raw, gz = -raw, the convention of the
     shipped events.txt/imu.txt conversions); temperature raw/340 + 35 °C (MPU-6150). APS samples and special events
     are skipped and counted in extras["skipped"]; an IMU sample cut short by the end of the file is dropped and
@@ -415,6 +416,9 @@ def read_aedat2(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     n = _records(path, data, start, 8)
     words = np.frombuffer(data, dtype=">u4", count=2 * n, offset=start).reshape(n, 2)
     address, ts = words[:, 0].astype(np.uint32), words[:, 1].astype(np.int64)
+    # The 32-bit µs clock wraps every 71.6 min: a step back of more than half its range is a wrap, not disorder.
+    wraps = np.concatenate([[0], np.cumsum(np.diff(ts) < -(1 << 31))])
+    ts = ts + (wraps << 32)
     offsets = start + 8 * np.arange(n, dtype=np.int64)
     _check_order(path, ts, offsets, "record")
     dvs_word = (address & _APS_OR_IMU) == 0

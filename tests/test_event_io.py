@@ -39,7 +39,8 @@ def _write(path, text):
 
 def _random_recording(rng, n_events=500, n_imu=50, n_gt=20):
     t = np.sort(rng.integers(-5_000_000, 99_999_999_000_000, n_events))
-    events = make_events(t, rng.integers(0, 240, n_events), rng.integers(0, 180, n_events), rng.choice([-1, 1], n_events))
+    events = make_events(t, rng.integers(0, 240, n_events), rng.integers(0, 180, n_events),
+                         rng.choice([-1, 1], n_events))
     imu = np.zeros(n_imu, IMU_DTYPE)
     imu["t_us"] = np.sort(rng.integers(0, 10**12, n_imu))
     for name in ("ax_mps2", "ay_mps2", "az_mps2", "gx_radps", "gy_radps", "gz_radps"):
@@ -222,6 +223,13 @@ def test_aedat2_sample_cut_by_the_end_of_the_file_is_dropped_and_counted(tmp_pat
     assert events.size == 4 and imu.size == 1
     assert extras["skipped"]["imu_sample_cut_at_end"] == 1
     assert DROPS["aedat2.imu_sample_cut_at_end"] == before + 1
+
+
+def test_aedat2_unrolls_the_wrap_of_its_32_bit_clock(tmp_path):
+    path = tmp_path / "wrap.aedat"
+    path.write_bytes(_aedat2([(_dvs(1, 1, True), 0xFFFFFFF0), (_dvs(2, 2, True), 0x10), (_dvs(3, 3, True), 0x20)]))
+    events, _, _ = read_aedat2(path)
+    assert events["t_us"].tolist() == [0xFFFFFFF0, (1 << 32) + 0x10, (1 << 32) + 0x20]
 
 
 def _aedat2_bad_cases():
