@@ -42,8 +42,8 @@ def test_check_config_cli(tmp_path):
     assert good.returncode == 0, good.stderr
 
 
-def test_undistortion_table_matches_shipped_calibration(shared_data):
-    lut = np.load(shared_data / "dvs240_undistortion.npz")
+def test_undistortion_table_matches_shipped_calibration(oda_data):
+    lut = np.load(oda_data / "dvs240_undistortion.npz")
     camera = CameraModel()
     xs, ys = np.meshgrid(np.arange(240), np.arange(180), indexing="ij")
     xn, yn = camera.undistort_normalised(xs, ys)

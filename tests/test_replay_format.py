@@ -111,13 +111,13 @@ def test_bad_files_are_refused_with_a_reason(tmp_path):
         load_recording(tmp_path / "partial.npz")
 
 
-def test_oda_folder_replays_with_foe_scored_against_mocap(shared_data, tmp_path):
+def test_oda_folder_replays_with_foe_scored_against_mocap(oda_data, tmp_path):
     from faithpilot.event_io import load_oda_folder
     from faithpilot.replay import replay_dataset
     from faithpilot.sim.oda import simulate_trial
 
     # The real dvs.csv is not shipped: render 0.3 s of trial 3 into the ODA layout, then read it back as a real one.
-    simulate_trial(shared_data / "oda_sample_3", shared_data / "oda_trial_overview.csv", 3, tmp_path, 0.3, seed=5)
+    simulate_trial(oda_data / "oda_sample_3", oda_data / "oda_trial_overview.csv", 3, tmp_path, 0.3, seed=5)
     events, imu, mocap = load_oda_folder(tmp_path)
     assert events.size > 1000 and imu.size > 10 and mocap is not None
     result = replay_dataset(events, imu, FaithpilotConfig(), mocap)

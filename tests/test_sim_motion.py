@@ -90,8 +90,8 @@ def test_imu_noise_and_bias_have_the_set_statistics():
     assert np.array_equal(imu, simulate_imu(still, 0, 4_000_000, s, seed=11))
 
 
-def test_oda_replay_reproduces_the_mocap_path(shared_data):
-    mocap = read_optitrack_csv(shared_data / "oda_sample_3" / "optitrack.csv")
+def test_oda_replay_reproduces_the_mocap_path(oda_data):
+    mocap = read_optitrack_csv(oda_data / "oda_sample_3" / "optitrack.csv")
     traj = OdaTrajectory(mocap)
     t_s = (mocap["t_us"] - mocap["t_us"][0]) * 1e-6
     st = traj.states(t_s)
@@ -111,23 +111,23 @@ def test_oda_replay_reproduces_the_mocap_path(shared_data):
     assert np.all(np.abs(st.omega_body_radps) < 3.0)  # smoothed: no differentiated mocap noise
 
 
-def test_oda_trial_pole_in_our_frame(shared_data):
-    info = read_trial_overview(shared_data / "oda_trial_overview.csv", 3)
+def test_oda_trial_pole_in_our_frame(oda_data):
+    info = read_trial_overview(oda_data / "oda_trial_overview.csv", 3)
     assert info.pole_xy_m == pytest.approx((-0.75949, -2.3165))
     assert info.pole_height_m == pytest.approx(1.9422)
     with pytest.raises(ValueError):
-        read_trial_overview(shared_data / "oda_trial_overview.csv", 99_999)
+        read_trial_overview(oda_data / "oda_trial_overview.csv", 99_999)
 
 
-def test_oda_replay_imu_matches_the_recorded_imu(shared_data):
+def test_oda_replay_imu_matches_the_recorded_imu(oda_data):
     """The replayed motion predicts the real gyro and accelerometer (imu.csv read as x left, y up, z lens)."""
     from scipy.ndimage import gaussian_filter1d
 
     from faithpilot.sim.oda import read_imu_csv
     from faithpilot.sim.trajectory import CAMERA_FROM_BODY
 
-    traj = OdaTrajectory.from_csv(shared_data / "oda_sample_3" / "optitrack.csv")
-    real = read_imu_csv(shared_data / "oda_sample_3" / "imu.csv")
+    traj = OdaTrajectory.from_csv(oda_data / "oda_sample_3" / "optitrack.csv")
+    real = read_imu_csv(oda_data / "oda_sample_3" / "imu.csv")
     t_s = real["t_us"] * 1e-6
     keep = (t_s > 0.3) & (t_s < traj.duration_s - 0.3)
     st = traj.states(t_s[keep])

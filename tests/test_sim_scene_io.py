@@ -105,8 +105,8 @@ def test_dvs_csv_reads_zero_one_polarity(tmp_path):
     assert ev["t_us"].tolist() == [1, 2] and ev["p"].tolist() == [-1, 1]
 
 
-def test_oda_imu_csv_reads_and_round_trips(shared_data, tmp_path):
-    imu = read_imu_csv(shared_data / "oda_sample_3" / "imu.csv")
+def test_oda_imu_csv_reads_and_round_trips(oda_data, tmp_path):
+    imu = read_imu_csv(oda_data / "oda_sample_3" / "imu.csv")
     assert imu.size == 3368 and imu["t_us"][1] == 3995
     assert imu["ay_mps2"].mean() == pytest.approx(8.95, abs=0.1)  # gravity along the IMU's y (up)
     write_imu_csv(tmp_path / "imu.csv", imu)
@@ -115,8 +115,8 @@ def test_oda_imu_csv_reads_and_round_trips(shared_data, tmp_path):
     np.testing.assert_allclose(back["gz_radps"], imu["gz_radps"], rtol=1e-8)
 
 
-def test_trial_scene_places_the_trials_pole(shared_data):
-    scene = trial_scene(read_trial_overview(shared_data / "oda_trial_overview.csv", 3))
+def test_trial_scene_places_the_trials_pole(oda_data):
+    scene = trial_scene(read_trial_overview(oda_data / "oda_trial_overview.csv", 3))
     (pole,) = scene.cylinders
     assert (pole.x_m, pole.y_m, pole.height_m) == pytest.approx((-0.75949, -2.3165, 1.9422))
 
