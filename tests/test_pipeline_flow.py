@@ -106,7 +106,8 @@ def test_gap_cut_rejects_the_previous_edge():
     # Same-polarity edges 8 px apart: each patch still holds the previous edge's times ahead of the current one.
     events = moving_edges(CAMERA, 0.5, 800, 40_000, period_px=8.0, jitter_us=10, seed=4)
     with_cut = errors(flow_of(events), 0.5, 800)[0]
-    without_cut = errors(flow_of(events, FlowSettings(gap_factor=100.0, outlier_refits=0, max_nmse=10.0)), 0.5, 800)[0]
+    without_cut = errors(flow_of(events, FlowSettings(gap_factor=100.0, outlier_refits=0, max_nmse=10.0, min_plane_r2=0.0)),
+                         0.5, 800)[0]
     assert np.median(with_cut) < 0.05
     assert np.median(without_cut) > 0.1
 

@@ -9,13 +9,17 @@ Differences from the authors' dvs_of (faith_reference.md §1.2), each on purpose
   (one jittered near-zero age there truncated whole edges);
 - the SAE is explicitly initialised (NEVER_US = "no event yet"), and border pixels use the part of their patch that
   lies on the sensor instead of being rejected;
-- with the burst rule on (burst_gap_us > 0, the default), the SAE dates a pixel by the
-  *first* event of a burst: a high-contrast edge fires several same-polarity events while it sweeps one pixel, and
-  stamping the pixel with the last of them flattens the time surface across the edge (a 50 px/s edge came out up to
-  2.6x too fast on the simulated plain pole). An event soon after the pixel's
-  previous same-polarity event (chained: each repeat extends the burst) is a repeat: no fit, no stamp. "Soon" is
-  burst_sweeps times the time the pixel's last fitted edge took to cross one pixel, at most burst_gap_us (and
-  burst_gap_us before the pixel has a fit), so a fast texture's next edge is not taken for a repeat.
+- with the burst rule on (burst_gap_us > 0, the default), the SAE dates a pixel by the *first* event of a burst:
+  an edge fires several same-polarity events while it passes one pixel, and stamping the pixel with the last of
+  them flattens the time surface across the edge. A real DAVIS240C pixel fires them about one crossing time
+  apart (its edges are blurred over pixels), so at 20-60 px/s a burst lasts 50-300 ms: with a 15 ms cap the real
+  roll recording's speeds came out 1.4-1.9x too fast. An event soon after the pixel's previous same-polarity event,
+  with no event of the other polarity between (chained: each repeat extends the burst), is a repeat: no fit, no
+  stamp. "Soon" is burst_sweeps times the time the pixel's last fitted edge took to cross one pixel, at most
+  burst_gap_us (and burst_gap_us before the pixel has a fit); the next edge of a texture fires the other polarity
+  first, so it is never taken for a repeat;
+- a fit is also refused when its plane explains less than min_plane_r2 of the variance of the patch's ages
+  (R^2), a test that does not loosen with the patch's age as the normalised MSE does.
 """
 
 from __future__ import annotations
@@ -83,18 +87,19 @@ def _solve_plane(sums, min_det_px4):
     # Centred scatter determinant in px^4: small when the points lie on (nearly) one line.
     det = cxx * cyy - cxy * cxy
     if det < min_det_px4 or det <= 0.0 or mt == 0.0:
-        return False, 0.0, 0.0, 0.0, np.inf
+        return False, 0.0, 0.0, 0.0, np.inf, 0.0
     a = (cyy * cxt - cxy * cyt) / det
     b = (cxx * cyt - cxy * cxt) / det
     ssr = max(ctt - a * cxt - b * cyt, 0.0)
-    return True, a, b, mt - a * mx - b * my, (ssr / n) / (mt * mt)
+    r2 = 1.0 - ssr / ctt if ctt > 0.0 else 0.0
+    return True, a, b, mt - a * mx - b * my, (ssr / n) / (mt * mt), r2
 
 
 @njit
 def _normal_flow_kernel(
     t_us, x, y, p, sae_us, seen_us, sweep_us, ux_px, uy_px,
     radius, min_points, max_age_us, gap_factor, max_nmse, outlier_refits, min_det_px4, min_speed, max_speed,
-    burst_gap_us, burst_sweeps, out_t, out_x, out_y, out_u, out_v,
+    burst_gap_us, burst_sweeps, min_r2, out_t, out_x, out_y, out_u, out_v,
 ):
     """Plane fit per event in time order; fills the out_* columns, returns (count, out_of_range, out_of_order)."""
     width = ux_px.shape[0]
@@ -124,8 +129,10 @@ def _normal_flow_kernel(
         seen_us[ch, xi, yi] = t
         sweep = sweep_us[ch, xi, yi]
         repeat_us = burst_gap_us if sweep == 0.0 else min(np.float64(burst_gap_us), burst_sweeps * sweep)
-        if seen != NEVER_US and t - seen < repeat_us:
-            continue  # a repeat within the burst that dated this pixel
+        # A repeat within the burst that dated this pixel; an event of the other polarity since ends the burst (the
+        # next edge of a texture alternates polarity, so a long burst window cannot swallow it).
+        if seen != NEVER_US and t - seen < repeat_us and seen_us[1 - ch, xi, yi] <= seen:
+            continue
         sae_us[ch, xi, yi] = t
         # Gather the on-sensor part of the patch (the centre has age 0), insertion-sorted by age.
         m = 0
@@ -165,9 +172,9 @@ def _normal_flow_kernel(
             dys[j] = uy_px[nx, ny] - cy
             taus[j] = -np.float64(keys[j] >> 8)
             _accumulate(sums, dxs[j], dys[j], taus[j], 1.0)
-        ok, a, b, c, nmse = _solve_plane(sums, min_det_px4)
+        ok, a, b, c, nmse, r2 = _solve_plane(sums, min_det_px4)
         refits = 0
-        while ok and nmse > max_nmse and refits < outlier_refits and n > min_points:
+        while ok and (nmse > max_nmse or r2 < min_r2) and refits < outlier_refits and n > min_points:
             # Drop the point with the largest residual (swap it to the end, downdate the sums) and refit.
             worst = 0
             worst_r = -1.0
@@ -181,9 +188,9 @@ def _normal_flow_kernel(
             dxs[worst] = dxs[n]
             dys[worst] = dys[n]
             taus[worst] = taus[n]
-            ok, a, b, c, nmse = _solve_plane(sums, min_det_px4)
+            ok, a, b, c, nmse, r2 = _solve_plane(sums, min_det_px4)
             refits += 1
-        if not ok or nmse > max_nmse:
+        if not ok or nmse > max_nmse or r2 < min_r2:
             continue
         # The flow is along the time gradient g (µs/px) with speed 1/|g|: v = g/|g|^2, scaled to px/s.
         g2 = a * a + b * b
@@ -229,7 +236,7 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
         np.int64(settings.radius_px), np.int64(settings.min_points), np.int64(settings.max_age_us),
         float(settings.gap_factor), float(settings.max_nmse), np.int64(settings.outlier_refits),
         float(settings.min_determinant_px4), float(settings.min_speed_px_per_s), float(settings.max_speed_px_per_s),
-        np.int64(settings.burst_gap_us), float(settings.burst_sweeps), out_t, out_x, out_y, out_u, out_v,
+        np.int64(settings.burst_gap_us), float(settings.burst_sweeps), float(settings.min_plane_r2), out_t, out_x, out_y, out_u, out_v,
     )
     if out_of_range:
         count_drop("flow", "out_of_range", int(out_of_range))

@@ -15,7 +15,7 @@ class NoiseSettings(Section):
     refractory_us: int = Field(1_000, ge=0, le=1_000_000)
     #: Background-activity filter: an event survives only if a neighbour (8-connected) fired within this window, µs.
     #: 0 disables the filter. Reference: none (the authors had no such filter).
-    background_window_us: int = Field(5_000, ge=0, le=1_000_000)
+    background_window_us: int = Field(20_000, ge=0, le=1_000_000)
 
 
 class FlowSettings(Section):
@@ -41,10 +41,16 @@ class FlowSettings(Section):
     #: this, px^4. Reference: 1e-8 in normalised units^4, i.e. x f^4 (f ~ 212.6 px, f^4 ~ 2.0e9) ~ 20 px^4.
     min_determinant_px4: float = Field(20.0, ge=0.0, le=1e6)
     #: An event within burst_sweeps times the pixel's last fitted crossing time (1 / speed) of its previous
-    #: same-polarity event, and within burst_gap_us, µs, is a repeat of the same edge crossing (bursts chain): it is
-    #: not fitted and does not restamp the pixel. burst_gap_us = 0 disables.
-    burst_gap_us: int = Field(15_000, ge=0, le=1_000_000)
-    burst_sweeps: float = Field(2.0, ge=0.0, le=100.0)
+    #: same-polarity event, and within burst_gap_us, µs, with no event of the other polarity since, is a repeat of
+    #: the same edge crossing (bursts chain): it is not fitted and does not restamp the pixel. burst_gap_us = 0
+    #: disables. A real DAVIS240C pixel fires its repeats about one crossing time apart (0.6-1.7 crossings for half
+    #: of them on the roll recording), so a slow edge's burst lasts hundreds of ms.
+    burst_gap_us: int = Field(300_000, ge=0, le=1_000_000)
+    burst_sweeps: float = Field(5.0, ge=0.0, le=100.0)
+    #: Smallest accepted coefficient of determination of the plane fit (1 - residual / total variance of the
+    #: patch's ages), after the outlier refits; dimensionless, 0 disables. Unlike max_nmse it does not depend on
+    #: how old the patch is, so a slow edge's noisy, flattened fit is refused as a fast one's is. Reference: none.
+    min_plane_r2: float = Field(0.9, ge=0.0, le=1.0)
 
     @model_validator(mode="after")
     def _check_points_fit_in_patch(self):
@@ -239,6 +245,8 @@ class DecisionSettings(Section):
 class PipelineSettings(Section):
     #: Time slice of events per batch, ms.
     batch_ms: float = Field(20.0, ge=10.0, le=50.0)
+    #: An event this much older than the newest one seen means the camera's clock restarted (a replug), ms.
+    timestamp_reset_ms: float = Field(50.0, ge=1.0, le=10_000.0)
     noise: NoiseSettings = NoiseSettings()
     flow: FlowSettings = FlowSettings()
     derotation: DerotationSettings = DerotationSettings()
