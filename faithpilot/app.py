@@ -28,6 +28,7 @@ from faithpilot import clock as process_clock
 from faithpilot.config import ConfigError, FaithpilotConfig, load_config
 from faithpilot.control.batching import Batch, EventBatcher
 from faithpilot.control.core import FlightCore
+from faithpilot.control.state_machine import Mode
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.logs import configure_logging
@@ -40,6 +41,8 @@ EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_CONFIG = 2
 EXIT_DEVICE_MISSING = 3
+#: `faithpilot run` stopped (on request) while in FAILSAFE: the flight did not end healthy.
+EXIT_FAILSAFE = 4
 EXIT_INTERRUPTED = 130
 
 #: Batches waiting for the pipeline; more means the pipeline is behind and the oldest is stale anyway.
@@ -493,7 +496,25 @@ async def _main(config: FaithpilotConfig, factory, dry_run: bool, duration_s: fl
     if code == EXIT_DEVICE_MISSING:
         lost = "\n".join(f"  {exc}" for exc in process.lost_devices)
         print(f"faithpilot run: the flight ended because a device was lost:\n{lost}", flush=True)
+    if code == EXIT_OK:
+        code, line = run_summary(process)
+        print(line, flush=True)
     return code
+
+
+def run_summary(process: FlightProcess) -> tuple[int, str]:
+    """The exit code and last line of a flight that stopped on request: EXIT_FAILSAFE when it stopped in FAILSAFE
+    (with the cause that put it there), otherwise the mode it stopped in and what it sent."""
+    start_us = process.stats.start_us
+    into_failsafe = [t for t in process.core.history if t.target is Mode.FAILSAFE and t.source is not Mode.FAILSAFE]
+    if process.core.mode is Mode.FAILSAFE:
+        last = into_failsafe[-1]
+        return EXIT_FAILSAFE, (f"faithpilot run: ended in FAILSAFE, entered {(last.t_us - start_us) * 1e-6:.1f} s "
+                               f"into the flight ({last.cause}); exit {EXIT_FAILSAFE}")
+    failsafes = f"{len(into_failsafe)} failsafe(s)" if into_failsafe else "no failsafe"
+    return EXIT_OK, (f"faithpilot run: stopped in {process.core.mode.value} after "
+                     f"{(process.clock.now_us() - start_us) * 1e-6:.1f} s, {process.stats.totals['rc_frames']} RC "
+                     f"frames sent, {failsafes}")
 
 
 def _save_recording(recorder, path: str, process: FlightProcess) -> None:

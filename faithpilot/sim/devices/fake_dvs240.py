@@ -5,7 +5,8 @@ preset like a DAVIS240C with logic 18), records every control transfer with its 
 words through `bulk_read` while MUX RUN and USB RUN are set. Words pushed before the first start after power-on
 are kept (a stream encoded from t = 0 reaches a fresh decoder whole); a later restart by the host drops what is
 buffered and restarts the encoder, because the host's new decoder starts from zero. Data comes from `push(events, imu)` (thread-safe, for
-the closed-loop simulator), `push_bytes(raw)` (hand-made streams) or a recording played by `from_arrays`.
+the closed-loop simulator), `push_bytes(raw)` (hand-made streams) or a recording played by `from_arrays` (once,
+or looped until the host stops streaming).
 `unplug()` / `replug()` make the device vanish and return, failing calls as libusb does (LIBUSB_ERROR_NO_DEVICE).
 Facts: hardware_protocols.md §A, §E.
 """
@@ -113,10 +114,12 @@ class FakeDvs240Backend(usb.backend.IBackend):
     # ------------------------------------------------------------------ simulation controls
     @classmethod
     def from_arrays(cls, events: np.ndarray, imu: np.ndarray | None = None, realtime: bool = True,
-                    **kwargs) -> "FakeDvs240Backend":
-        """A camera that plays a recording once streaming starts; realtime paces it by the recording's t_us."""
+                    loop_us: int | None = None, **kwargs) -> "FakeDvs240Backend":
+        """A camera that plays a recording once streaming starts; realtime paces it by the recording's t_us.
+        With `loop_us` (realtime only) it plays the recording again and again, each pass `loop_us` later on the
+        device clock than the one before, so it streams until stopped."""
         fake = cls(**kwargs)
-        fake._playback = _Playback(events, np.zeros(0, IMU_DTYPE) if imu is None else imu, realtime)
+        fake._playback = _Playback(events, np.zeros(0, IMU_DTYPE) if imu is None else imu, realtime, loop_us)
         return fake
 
     def push(self, events: np.ndarray | None = None, imu: np.ndarray | None = None) -> None:
@@ -331,9 +334,10 @@ class FakeDvs240Backend(usb.backend.IBackend):
 
 
 class _Playback:
-    """A recording released as the device clock passes each item's t_us (or all at once when not realtime)."""
+    """A recording released as the device clock passes each item's t_us (or all at once when not realtime), once or,
+    with `loop_us`, over and over: pass k is the recording shifted by k·loop_us."""
 
-    def __init__(self, events: np.ndarray, imu: np.ndarray, realtime: bool):
+    def __init__(self, events: np.ndarray, imu: np.ndarray, realtime: bool, loop_us: int | None = None):
         if events.dtype != EVENT_DTYPE or imu.dtype != IMU_DTYPE:
             raise TypeError("from_arrays takes EVENT_DTYPE events and IMU_DTYPE samples")
         self.events = np.sort(events, order="t_us")
@@ -341,22 +345,41 @@ class _Playback:
         self.realtime = realtime
         firsts = [a["t_us"][0] for a in (self.events, self.imu) if len(a)]
         self.t0_us = int(min(firsts)) if firsts else 0
+        lasts = [a["t_us"][-1] for a in (self.events, self.imu) if len(a)]
+        if loop_us is not None and not (realtime and lasts and loop_us > max(lasts) - self.t0_us):
+            raise ValueError(f"loop_us = {loop_us}: a loop needs realtime playback and a period longer than the "
+                             f"recording ({max(lasts, default=self.t0_us) - self.t0_us} µs)")
+        self.loop_us = loop_us
         self.restart()
 
     def restart(self) -> None:
         self.started_s = clock.monotonic_s()
         self.i_ev = 0
         self.i_imu = 0
+        self.offset_us = 0
 
     def due(self, encoder: Fx3Encoder) -> bytes:
-        if self.realtime:
-            now_us = self.t0_us + int((clock.monotonic_s() - self.started_s) * 1e6)
-            j_ev = int(np.searchsorted(self.events["t_us"], now_us, side="right"))
-            j_imu = int(np.searchsorted(self.imu["t_us"], now_us, side="right"))
-        else:
-            j_ev, j_imu = len(self.events), len(self.imu)
+        if not self.realtime:
+            return self._release(encoder, len(self.events), len(self.imu))
+        now_us = self.t0_us + int((clock.monotonic_s() - self.started_s) * 1e6)
+        data = []
+        while True:
+            pass_us = now_us - self.offset_us  # the device clock within this pass
+            data.append(self._release(encoder, int(np.searchsorted(self.events["t_us"], pass_us, side="right")),
+                                      int(np.searchsorted(self.imu["t_us"], pass_us, side="right"))))
+            if self.loop_us is None or pass_us < self.t0_us + self.loop_us:
+                return b"".join(data)
+            self.offset_us += self.loop_us
+            self.i_ev = self.i_imu = 0
+
+    def _release(self, encoder: Fx3Encoder, j_ev: int, j_imu: int) -> bytes:
+        """Items i..j of this pass, shifted to it."""
         if j_ev == self.i_ev and j_imu == self.i_imu:
             return b""
-        data = encoder.encode(self.events[self.i_ev:j_ev], self.imu[self.i_imu:j_imu])
+        events, imu = self.events[self.i_ev:j_ev], self.imu[self.i_imu:j_imu]
+        if self.offset_us:
+            events, imu = events.copy(), imu.copy()
+            events["t_us"] += self.offset_us
+            imu["t_us"] += self.offset_us
         self.i_ev, self.i_imu = j_ev, j_imu
-        return data
+        return encoder.encode(events, imu)
