@@ -145,12 +145,11 @@ def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray]
 
     Every kernel is loaded first (compiled on a cold cache), so none compiles mid-flight; until then no decision
     arrives and the pipeline-freshness failsafe holds."""
-    from faithpilot.pipeline.batch import PipelineState, run_batch
+    from faithpilot.pipeline.batch import Pipeline
     from faithpilot.pipeline.warmup import warm_up
 
     log.info("pipeline_ready", warm_up_s=round(warm_up(config), 2))
-    state = PipelineState.create(config)
-    return lambda events, imu: run_batch(events, imu, state, config)
+    return Pipeline(config)
 
 
 def recorded_process(config: FaithpilotConfig, devices: Devices, recorder, **kwargs) -> "FlightProcess":
@@ -253,7 +252,9 @@ class FlightProcess:
         self.notifier = notifier or Notifier()
         self.stats = stats or FlightStats()
         batch_us = round(config.pipeline.batch_ms * 1000)
-        self.batcher = EventBatcher(batch_us, imu_history_us=config.pipeline.derotation.gyro_window_us)
+        self.batcher = EventBatcher(batch_us, imu_history_us=config.pipeline.derotation.gyro_window_us,
+                                    reset_tolerance_us=round(config.pipeline.timestamp_reset_ms * 1000))
+        self._camera_stream: int | None = None
         self.batches: LatestQueue[Batch] = LatestQueue(BATCH_QUEUE_SIZE, "pipeline_batches")
         self._pending_latency: list[tuple[int, int]] = []
         self._finished = False  # once released for good, nothing is sent again
@@ -264,6 +265,11 @@ class FlightProcess:
     # ----- device callbacks (on the loop thread) ----------------------------------------------------------------
     def _on_camera(self, events: np.ndarray, imu: np.ndarray) -> None:
         now = self.clock.now_us()
+        stream = getattr(self.devices.camera, "stream", None)  # Dvs240Source: one more after each (re)connect
+        if stream != self._camera_stream:
+            if self._camera_stream is not None:
+                self.batcher.restart("camera reconnected")
+            self._camera_stream = stream
         if len(events):
             self.core.observe_dvs(now)
             self.stats.count("events", len(events))
@@ -284,9 +290,16 @@ class FlightProcess:
         with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pipeline") as executor:
             if pipeline is None:  # built in the worker: importing and loading numba kernels takes a while
                 pipeline = await loop.run_in_executor(executor, make_pipeline, self.config)
+            stream = 0
             while True:
                 batch = await self.batches.get()
                 self.batches.task_done()
+                if batch.stream != stream:  # the camera's clock restarted or it reconnected: new time maps too
+                    stream = batch.stream
+                    self.stats.count("camera_stream_restarts")
+                    reset = getattr(pipeline, "reset", None)  # stand-ins and recording wrappers may have none
+                    if reset is not None:
+                        await loop.run_in_executor(executor, reset, f"camera stream {stream}")
                 try:
                     result = await loop.run_in_executor(executor, pipeline, batch.events, batch.imu)
                 except Exception as exc:  # a bad batch must not end the flight; lasting failure trips pipeline_stale

@@ -8,12 +8,14 @@ import os
 import socket
 import tempfile
 
+import numpy as np
 import pytest
 
 from faithpilot.app import EXIT_DEVICE_MISSING, EXIT_ERROR, EXIT_OK, Devices, FlightProcess
 from faithpilot.config import FaithpilotConfig
 from faithpilot.control.state_machine import Mode
 from faithpilot.sdnotify import Notifier
+from faithpilot.types import empty_imu, make_events
 from test_app_fakes import FakeCamera, FakeFc, FakeRange, ScriptedPipeline
 
 PERIOD_US = 20_000
@@ -224,3 +226,61 @@ def test_status_line_reports_rates_queues_drops_and_latency():
     assert last["pipeline_latency"]["p50_ms"] >= 0 and last["tick_lateness"]["max_ms"] >= 0
     transitions = [e for e in logs if e["event"] == "transition"]
     assert transitions[0]["target"] == "CRUISE" and transitions[0]["cause"]
+
+
+class ReplugCamera:
+    """A steady stream (one event per 100 µs of its clock, 2 ms of it per read); after `replug_at_us` it is unplugged
+    and plugged in again: `stream` goes up (as Dvs240Source's does) and, with `clock_restarts`, its clock starts again
+    near 0 as a real camera's does."""
+
+    def __init__(self, replug_at_us: int = 400_000, clock_restarts: bool = True):
+        self.replug_at_us = replug_at_us
+        self.clock_restarts = clock_restarts
+        self.stream = 1
+        self.new_stream_from_us: int | None = None
+
+    async def run(self, on_data) -> None:
+        t_us = 0
+        while True:
+            await asyncio.sleep(0.002)
+            if self.new_stream_from_us is None and t_us >= self.replug_at_us:
+                self.stream += 1
+                t_us = 500 if self.clock_restarts else t_us + 100_000
+                self.new_stream_from_us = t_us
+            t = np.arange(t_us, t_us + 2_000, 100, dtype=np.int64)
+            imu = empty_imu(1)
+            imu["t_us"] = t_us
+            on_data(make_events(t, (t // 1000) % 240, np.arange(len(t)) % 180, np.ones(len(t))), imu)
+            t_us += 2_000
+
+
+class StreamPipeline(ScriptedPipeline):
+    """Records each batch's first and last event time and every reset."""
+
+    def __init__(self):
+        super().__init__()
+        self.spans: list[tuple[int, int]] = []
+        self.resets: list[int] = []
+
+    def __call__(self, events, imu):
+        self.spans.append((int(events["t_us"][0]), int(events["t_us"][-1])))
+        return super().__call__(events, imu)
+
+    def reset(self, reason: str) -> None:
+        self.resets.append(len(self.spans))
+
+
+@pytest.mark.parametrize("clock_restarts", [True, False])
+def test_a_replugged_camera_makes_a_batch_within_one_batch_period(clock_restarts):
+    """Issue 16 item 10: after a replug the batcher kept its old slice start and held every event of the new stream
+    until the device clock passed its old value (pipeline_stale lasted 11.5 s after the camera was back)."""
+    camera, pipeline = ReplugCamera(clock_restarts=clock_restarts), StreamPipeline()
+    code, process = fly(1.5, Devices(camera, FakeRange(), FakeFc(), pipeline=pipeline))
+    assert code == EXIT_OK and camera.new_stream_from_us is not None
+    assert process.batcher.stream == 1 and len(pipeline.resets) == 1
+    first_new = pipeline.spans[pipeline.resets[0]]
+    batch_us = round(FaithpilotConfig().pipeline.batch_ms * 1000)
+    # The first batch of the new stream is its first slice: it starts at the new stream's first event and spans
+    # less than one batch period (the old batcher would have held it, then emitted everything at once).
+    assert first_new[0] == camera.new_stream_from_us and first_new[1] - first_new[0] < batch_us
+    assert all(last < camera.replug_at_us + 2_000 for _, last in pipeline.spans[:pipeline.resets[0]])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from faithpilot.control.batching import MAX_PENDING_IMU, EventBatcher
+from faithpilot.queues import DROPS
 from faithpilot.types import empty_imu, empty_events, make_events
 
 
@@ -70,3 +71,46 @@ def test_pending_imu_is_bounded_and_bad_input_rejected():
         batcher.push(np.zeros(3), empty_imu(), 0)
     with pytest.raises(ValueError, match="positive"):
         EventBatcher(0)
+
+
+def _stream(start_us, end_us, step_us=1_000):
+    return events_at(np.arange(start_us, end_us, step_us))
+
+
+@pytest.mark.parametrize("in_one_read", [False, True])
+def test_a_clock_reset_makes_a_batch_within_one_batch_period(in_one_read):
+    """Issue 16 item 10: after a replug the stream's times restart near 0, and the batcher held every event until the
+    device clock passed its old value (270 810 events held 10 s later)."""
+    batcher = EventBatcher(20_000, reset_tolerance_us=50_000)
+    old = [batcher.push(_stream(t, t + 5_000), imu_at([t]), host_us=t) for t in range(0, 3_000_000, 5_000)]
+    assert sum(len(b) for b in old) == 149 and batcher.stream == 0  # [2.98, 3.0) s is still open
+    before = DROPS["batcher.restart_events"], DROPS["batcher.restart_imu"]
+    if in_one_read:  # the reset inside one read: the old stream's last events, then the new stream
+        got = batcher.push(events_at(np.r_[3_000_000:3_004_000:1_000, 100:5_100:1_000]), empty_imu(), 3_004_000)
+    else:
+        got = batcher.push(_stream(100, 5_100), imu_at([150]), host_us=3_005_000)
+    assert [b.stream for b in got] == ([0] if in_one_read else []) and batcher.stream == 1  # [2.98, 3.0) s closed
+    assert DROPS["batcher.restart_events"] > before[0]  # the old stream's open slice is dropped, counted
+    if not in_one_read:
+        assert DROPS["batcher.restart_imu"] > before[1]
+    batches = []
+    for t in range(5_100, 30_100, 5_000):
+        batches += batcher.push(_stream(t, t + 5_000), imu_at([t + 50]), host_us=3_000_000 + t)
+        if batches:
+            break
+    # The first slice of the new stream is [100, 20 100) µs, complete with the read that reaches 20 100 µs: one
+    # batch period of device time after the reset.
+    assert [(b.t0_us, b.t1_us, b.stream) for b in batches] == [(100, 20_100, 1)]
+    assert t == 100 + 20_000
+
+
+def test_small_jitter_back_is_no_reset_and_restart_starts_a_stream():
+    batcher = EventBatcher(10_000, reset_tolerance_us=50_000)
+    batcher.push(_stream(0, 100_000), empty_imu(), 0)
+    batcher.push(_stream(60_000, 70_000), empty_imu(), 1)  # 40 ms back: within the tolerance
+    assert batcher.stream == 0
+    batcher.restart("camera reconnected")  # the flight process, on a reconnect (the clock need not jump)
+    (batch,) = batcher.push(_stream(200_000, 211_000), empty_imu(), 2)
+    assert (batch.t0_us, batch.stream) == (200_000, 1)
+    with pytest.raises(ValueError, match="reset_tolerance_us"):
+        EventBatcher(10_000, reset_tolerance_us=0)

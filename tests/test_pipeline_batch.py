@@ -204,3 +204,25 @@ def test_warm_up_restarts_after_a_gap_in_the_events():
     assert state.warming_up(empty_events(), 200_000)  # nothing seen yet
     assert [state.warming_up(stream(t), 200_000) for t in range(0, 240_000, 20_000)][-3:] == [True, False, False]
     assert state.warming_up(stream(500_000), 200_000)  # 280 ms without an event: the surfaces are stale
+
+
+def test_a_camera_clock_reset_starts_the_time_maps_afresh():
+    """Issue 16 item 10: after a replug the stream restarts near 0 against time maps holding the old stream's times
+    (the noise filter and the plane fit then see every new event as older than its neighbours)."""
+    events = approach_events(CAMERA, SCENE, 0, 200_000, jitter_us=20.0, seed=1)
+    imu = still_imu(0, 200_000)
+    state = PipelineState.create(CONFIG)
+    for _, batch in batches(events, 0, 200_000, 20_000):
+        run_batch(batch, imu, state, CONFIG)
+    # The camera comes back: the same scene, its clock from 0 again (as the first 100 ms, shifted by 1 ms).
+    replug = approach_events(CAMERA, SCENE, 0, 100_000, jitter_us=20.0, seed=2)
+    replug["t_us"] += 1_000
+    imu_replug = still_imu(0, 100_000)
+    fresh = PipelineState.create(CONFIG)
+    resets = state.resets
+    for _, batch in batches(replug, 1_000, 101_000, 20_000):
+        after, alone = run_batch(batch, imu_replug, state, CONFIG), run_batch(batch, imu_replug, fresh, CONFIG)
+        # What the maps give is what a fresh pipeline gives (the FOE draws other seeds: the counter goes on).
+        assert after.events_kept == alone.events_kept > 0
+        assert np.array_equal(after.flow, alone.flow) and after.decision == alone.decision
+    assert state.resets == resets + 1 and len(after.flow) > 0

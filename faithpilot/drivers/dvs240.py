@@ -266,6 +266,8 @@ class Dvs240Source:
         self._counters = {"connects": 0, "disconnects": 0, "open_failures": 0, "events": 0, "imu_samples": 0}
         self._bytes_closed = 0
         self._camera: _Camera | None = None
+        #: One more each time the camera starts streaming: a new stream whose clock starts again near 0.
+        self.stream = 0
 
     @property
     def counters(self) -> dict[str, int]:
@@ -300,6 +302,7 @@ class Dvs240Source:
                 on_data(events, imu)
 
             try:
+                self.stream += 1  # before the first data of the new stream can reach on_data
                 await asyncio.to_thread(camera.start, _Handoff(loop, on_batch).put, on_lost)
                 self.connected = True
                 self.last_error = None

@@ -4,6 +4,10 @@ clustering -> obstacles -> decision, returning every intermediate result and the
 The state that persists between batches (per-pixel time maps, the decision counter, the FOE filter and memory,
 the RNG seed counter) lives in `PipelineState`; `run_batch` is otherwise a pure function of its inputs. It does not
 raise on an empty or degenerate batch: the stages accept empty input, and the decision then says why there is none.
+
+A camera whose clock restarts (a replug) sends times near 0 against time maps that hold the old stream's times: a
+batch starting more than pipeline.timestamp_reset_ms before the newest event seen restarts the state (`reset`), as
+does the flight process when the camera reconnects (`Pipeline.reset`).
 """
 
 from __future__ import annotations
@@ -47,20 +51,28 @@ class PipelineState:
     #: Event time the stream (re)started, and of its newest event, µs: the decision waits pipeline.decision.warmup_ms.
     stream_start_us: int | None = None
     last_event_us: int | None = None
+    #: How many times `reset` started the state afresh.
+    resets: int = 0
 
     @classmethod
     def create(cls, config: FaithpilotConfig) -> "PipelineState":
         camera = CameraModel.from_settings(config.camera)
-        foe = config.pipeline.foe
-        return cls(
-            camera=camera,
-            noise=NoiseState.create(camera.width_px, camera.height_px),
-            flow=FlowState.create(camera.width_px, camera.height_px),
-            decision=DecisionState(),
-            foe_tracker=FoeTracker(foe) if foe.kalman_enabled else None,
-            foe_memory=HalfplaneMemory(),
-            base_seed=foe.seed,
-        )
+        return cls(camera=camera, base_seed=config.pipeline.foe.seed, **_stream_state(camera, config))
+
+    def reset(self, config: FaithpilotConfig, reason: str) -> None:
+        """Everything built from the events afresh (time maps, decision counters, FOE filter and memory) for a new
+        stream of the camera; the seed counter goes on, so a replay draws the same seeds."""
+        for name, value in _stream_state(self.camera, config).items():
+            setattr(self, name, value)
+        self.stream_start_us = self.last_event_us = None
+        self.resets += 1
+        log.warning("pipeline_reset", reason=reason, resets=self.resets)
+
+    def clock_restarted(self, events: np.ndarray, tolerance_us: int) -> bool:
+        """Whether `events` start more than `tolerance_us` before the newest event of the batches so far."""
+        if not events.size or self.last_event_us is None:
+            return False
+        return int(events["t_us"][0]) < self.last_event_us - tolerance_us
 
     def warming_up(self, events: np.ndarray, warmup_us: int) -> bool:
         """Note a batch's events; whether the stream has run for less than warmup_us since it started or resumed
@@ -76,6 +88,33 @@ class PipelineState:
         seed = None if self.base_seed is None else self.base_seed + self.batches
         self.batches += 1
         return seed
+
+
+def _stream_state(camera: CameraModel, config: FaithpilotConfig) -> dict:
+    """The parts of PipelineState that one stream of events builds up, empty."""
+    foe = config.pipeline.foe
+    return dict(
+        noise=NoiseState.create(camera.width_px, camera.height_px),
+        flow=FlowState.create(camera.width_px, camera.height_px),
+        decision=DecisionState(),
+        foe_tracker=FoeTracker(foe) if foe.kalman_enabled else None,
+        foe_memory=HalfplaneMemory(),
+    )
+
+
+class Pipeline:
+    """`run_batch` with its state, as the flight process calls it: (events, imu) -> BatchResult; `reset(reason)`
+    when the camera starts a new stream."""
+
+    def __init__(self, config: FaithpilotConfig):
+        self.config = config
+        self.state = PipelineState.create(config)
+
+    def __call__(self, events: np.ndarray, imu: np.ndarray) -> "BatchResult":
+        return run_batch(events, imu, self.state, self.config)
+
+    def reset(self, reason: str) -> None:
+        self.state.reset(self.config, reason)
 
 
 @dataclass(frozen=True)
@@ -117,6 +156,9 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
     if events.size > 1 and np.any(np.diff(events["t_us"]) < 0):
         # The plane fit needs time order; a reordered USB read should not turn into out-of-order drops.
         events = events[np.argsort(events["t_us"], kind="stable")]
+    tolerance_us = round(cfg.timestamp_reset_ms * 1000)
+    if state.clock_restarted(events, tolerance_us):
+        state.reset(config, f"event time jumped back from {state.last_event_us} to {int(events['t_us'][0])} µs")
 
     kept = filter_noise(events, state.noise, cfg.noise)
     clock.lap("noise")

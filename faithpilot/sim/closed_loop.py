@@ -249,7 +249,8 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
     core = RecordingCore(FlightCore(config), recorder)
     pipeline = PipelineState.create(config)
     # The flight process's own slicer: batch_ms slices of event time, each with its gyro history.
-    batcher = EventBatcher(round(config.pipeline.batch_ms * 1000), config.pipeline.derotation.gyro_window_us)
+    batcher = EventBatcher(round(config.pipeline.batch_ms * 1000), config.pipeline.derotation.gyro_window_us,
+                           round(config.pipeline.timestamp_reset_ms * 1000))
     latest_telemetry = latest_pilot = None
     seen_telemetry = seen_pilot = None
 
