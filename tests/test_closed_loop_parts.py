@@ -42,6 +42,17 @@ def test_campaign_rates_count_courses_and_passes_separately():
     assert "misread, no wall that close): 1/4 = 25.0 %" in text
 
 
+def test_a_campaign_of_one_kind_says_so_instead_of_dividing_by_zero():
+    courses = [_outcome(0, "collision", "avoided", True), _outcome(1, "collision", "collided", False)]
+    text = "\n".join(report_lines(courses, "unit", 2.5))
+    assert "nan" not in text and "0/0" not in text
+    assert "near passes with an avoidance: no near passes\n" in text + "\n"
+    assert "no wall that close): no near passes" in text and "avoided): 1/2 = 50.0 %" in text
+    passes = [_outcome(0, "near_pass", "no decision", False)]
+    text = "\n".join(report_lines(passes, "unit", 2.5))
+    assert "nan" not in text and "avoided): no collision courses" in text and "avoidance: 0/1 = 0.0 %" in text
+
+
 @pytest.mark.parametrize(
     "position_m, direction_xy, expected_m",
     [

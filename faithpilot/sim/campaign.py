@@ -175,18 +175,24 @@ def report_lines(outcomes: list[TrialOutcome], label: str, ttc_threshold_s: floa
     flight = sum(o.flight_s for o in outcomes)
     return [
         f"{label}: {len(outcomes)} trials ({r.collision_courses} collision courses, {r.near_passes} near passes)",
-        f"  success (collision courses avoided): {r.avoided}/{r.collision_courses} = {100 * r.success_rate:.1f} %"
+        f"  success (collision courses avoided): {_share(r.avoided, r.collision_courses, 'no collision courses')}"
         f"   [paper: {PAPER_SUCCESS[0]}/{PAPER_SUCCESS[1]} = {100 * paper:.0f} %; goal >= {100 * GOAL_SUCCESS:.0f} %]",
-        f"  near passes with an avoidance: {r.false_alarms}/{r.near_passes} = {100 * r.false_alarm_rate:.1f} %; "
-        f"{r.false_alarms_past_pole} of them started after the pole was passed, {r.false_alarms_wall_ahead} with "
-        f"the arena's wall truly under {ttc_threshold_s:g} s ahead",
-        f"  false alarms (near passes misread, no wall that close): {r.false_alarms - r.false_alarms_wall_ahead}/"
-        f"{r.near_passes} = {100 * r.misread_rate:.1f} %   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
+        f"  near passes with an avoidance: {_share(r.false_alarms, r.near_passes, 'no near passes')}"
+        + (f"; {r.false_alarms_past_pole} of them started after the pole was passed, {r.false_alarms_wall_ahead} "
+           f"with the arena's wall truly under {ttc_threshold_s:g} s ahead" if r.near_passes else ""),
+        f"  false alarms (near passes misread, no wall that close): "
+        f"{_share(r.false_alarms - r.false_alarms_wall_ahead, r.near_passes, 'no near passes')}"
+        f"   [goal <= {100 * GOAL_FALSE_ALARM:.0f} %]",
         f"  collisions (any trial): {r.collided}",
         f"  first avoidance, distance left to the pole: median {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'collision')} m "
         f"on collision courses, {_median(o.first_avoid_distance_m for o in outcomes if o.kind == 'near_pass')} m on near passes",
         f"  simulated {flight:.1f} s of flight in {wall:.1f} s of worker time",
     ]
+
+
+def _share(count: int, total: int, none: str) -> str:
+    """"2/4 = 50.0 %", or `none` when there is nothing to divide by (never "0/0 = nan %")."""
+    return f"{count}/{total} = {100 * count / total:.1f} %" if total else none
 
 
 def _median(values) -> str:
