@@ -69,6 +69,18 @@ def test_decision_branches(name, foe_result, obs, start, expect_collision, expec
         assert d.priority is not None and d.priority["label"] == obs[0]["label"]
 
 
+def test_the_reason_names_the_widened_box_the_foe_was_in():
+    # FOE x 140 px lies right of the pole's box (100..130) but inside its widened box (85..145): the reason says so.
+    state = DecisionState(consecutive=1)
+    d = decide(foe(x=140.0), obstacles(POLE, WALL_RIGHT), state, SETTINGS)
+    assert d.collision
+    assert ("FOE (140, 90) px inside the widened box x 85..145 px, y -55..245 px of priority cluster 0 "
+            "(x 100..130 px, y 20..170 px, mean TTC 1.00 s)") in d.reason
+    capped = DecisionSettings(box_margin=0.5, box_margin_max_px=5.0, ttc_threshold_s=2.5, consecutive_batches=2)
+    miss = decide(foe(x=140.0), obstacles(POLE, WALL_RIGHT), DecisionState(), capped)
+    assert "outside the widened box x 95..135 px, y 15..175 px of priority cluster 0" in miss.reason
+
+
 def test_sequence_first_hit_collision_reset_and_again():
     state = DecisionState()
     seq = [

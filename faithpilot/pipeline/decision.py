@@ -103,10 +103,23 @@ def _centre_x_px(ob: np.void) -> float:
     return 0.5 * (float(ob["x_min_px"]) + float(ob["x_max_px"]))
 
 
+def _widened(lo_px: float, hi_px: float, box_margin: float, max_pad_px: float = math.inf) -> tuple[float, float]:
+    """[lo, hi] widened by box_margin times its length, at most max_pad_px, on each side."""
+    pad_px = min(box_margin * (float(hi_px) - float(lo_px)), max_pad_px)
+    return float(lo_px) - pad_px, float(hi_px) + pad_px
+
+
 def _within_widened(value_px: float, lo_px: float, hi_px: float, box_margin: float, max_pad_px: float = math.inf) -> bool:
     """Whether value lies in [lo, hi] widened by box_margin times its length, at most max_pad_px, on each side."""
-    pad_px = min(box_margin * (float(hi_px) - float(lo_px)), max_pad_px)
-    return float(lo_px) - pad_px <= value_px <= float(hi_px) + pad_px
+    lo, hi = _widened(lo_px, hi_px, box_margin, max_pad_px)
+    return lo <= value_px <= hi
+
+
+def _widened_text(ob: np.void, box_margin: float, max_pad_px: float) -> str:
+    """The widened box the FOE is tested against, as the reasons name it."""
+    x0, x1 = _widened(ob["x_min_px"], ob["x_max_px"], box_margin, max_pad_px)
+    y0, y1 = _widened(ob["y_min_px"], ob["y_max_px"], box_margin, max_pad_px)
+    return f"the widened box x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
 
 
 def foe_in_box(foe_x_px: float, foe_y_px: float, ob: np.void, box_margin: float, max_pad_px: float = math.inf) -> bool:
@@ -217,8 +230,10 @@ def _decide_by_silhouette_pair(foe: "FoeResult | None", obstacles: np.ndarray, s
     if len(state.pair_hits) < settings.consecutive_batches:
         return None
     roll, why = roll_from_foe_side(foe_x_px, pair)
+    x0, x1 = _widened(pair["x_min_px"], pair["x_max_px"], settings.box_margin)
     return Decision(True, roll, f"collision ({hits}), {why}: the silhouettes' FOE x {foe_x_px:.0f} px is inside "
-                                f"the widened box of pole {int(pair['label'])} ({_box_text(pair)}, TTC {ttc_s:.2f} s)", pair)
+                                f"the widened x range {x0:.0f}..{x1:.0f} px of pole {int(pair['label'])} "
+                                f"({_box_text(pair)}, TTC {ttc_s:.2f} s)", pair)
 
 
 def margin_cap_px(ttc_s: float, settings: DecisionSettings, focal_px: float | None) -> float:
@@ -251,19 +266,20 @@ def _decide_by_foe(foe: "FoeResult | None", obstacles: np.ndarray, state: Decisi
     fit_ttc_s = float(priority["fit_ttc_s"])
     cap_px = margin_cap_px(fit_ttc_s if math.isfinite(fit_ttc_s) else ttc_s, settings, focal_px)
     foe_text = f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px{' (low confidence)' if foe.low_confidence else ''}"
-    box_text = f"priority cluster {int(priority['label'])} ({_box_text(priority)}, mean TTC {ttc_s:.2f} s)"
+    box_text = (f"{_widened_text(priority, settings.box_margin, cap_px)} of priority cluster {int(priority['label'])} "
+                f"({_box_text(priority)}, mean TTC {ttc_s:.2f} s)")
     bounded_point = _bounded_and_confident(foe)
     if settings.hit_test == "region" and foe.region_px is not None and not bounded_point:
         x0, x1, y0, y1 = foe.region_px
         foe_text += f", region x {x0:.0f}..{x1:.0f} px, y {y0:.0f}..{y1:.0f} px"
         if not region_in_box(foe.region_px, priority, settings.box_margin, cap_px):
-            return clear(f"{foe_text} not inside the widened box of {box_text}", priority)
+            return clear(f"{foe_text} not inside {box_text}", priority)
     else:
         if settings.hit_test != "point" and not bounded_point:
             why = "low confidence" if foe.low_confidence else f"unbounded ({foe.side})"
             return clear(f"FOE ({foe.x_px:.0f}, {foe.y_px:.0f}) px {why}: no evidence of a course", priority)
         if not foe_in_box(foe.x_px, foe.y_px, priority, settings.box_margin, cap_px):
-            return clear(f"{foe_text} outside the widened box of {box_text}", priority)
+            return clear(f"{foe_text} outside {box_text}", priority)
     if ttc_s >= settings.ttc_threshold_s:
         return clear(f"{foe_text} inside {box_text}, but TTC >= {settings.ttc_threshold_s:.2f} s", priority)
     if not math.isnan(fit_ttc_s):
