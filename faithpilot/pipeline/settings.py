@@ -94,6 +94,27 @@ class DerotationSettings(Section):
         return self
 
 
+class GyroBiasSettings(Section):
+    """The gyro's zero-rate bias, estimated while the vehicle is disarmed and still (pipeline.gyro_bias)."""
+
+    enabled: bool = True
+    #: Stillness is judged over consecutive windows of this length, ms. iNav: 2000 (CALIBRATING_GYRO_TIME_MS).
+    window_ms: float = Field(1000.0, ge=100.0, le=10_000.0)
+    #: A window is still when the gyro's standard deviation over it is at most this on every axis, rad/s. iNav: 32
+    #: raw counts (gyro_calib_noise_limit, once moron_threshold), about 1.95 °/s = 0.034 rad/s at 16.4 counts per °/s;
+    #: here 0.57 °/s, about five times a DAVIS240C's sample noise (0.12 °/s on the x and z axes of the lateral-boxes
+    #: recording), so a wobble of a degree per second is not taken for bias.
+    max_gyro_std_radps: float = Field(0.01, gt=0.0, le=1.0)
+    #: ... and the window's mean accelerometer magnitude is within this of standard gravity, m/s². iNav: no such test.
+    accel_tolerance_mps2: float = Field(0.5, gt=0.0, le=5.0)
+    #: ... and it holds at least this many samples (an IMU that stalled gives no estimate).
+    min_samples: int = Field(100, ge=2, le=100_000)
+    #: The estimate is the mean of the still windows until they span this, s; then each still window moves it
+    #: towards its own mean by 1 - exp(-window / this) (the bias drifts with temperature). 0: the newest still
+    #: window's mean replaces it.
+    time_constant_s: float = Field(30.0, ge=0.0, le=3600.0)
+
+
 class FoeSettings(Section):
     method: Literal["faith", "nesw", "intersections", "halfplanes"] = "faith"
     #: RANSAC iterations of FAITH. Reference: 50 (C++ on the drone), 100 (MATLAB / paper).
@@ -250,6 +271,7 @@ class PipelineSettings(Section):
     noise: NoiseSettings = NoiseSettings()
     flow: FlowSettings = FlowSettings()
     derotation: DerotationSettings = DerotationSettings()
+    gyro_bias: GyroBiasSettings = GyroBiasSettings()
     foe: FoeSettings = FoeSettings()
     ttc: TtcSettings = TtcSettings()
     clustering: ClusteringSettings = ClusteringSettings()
