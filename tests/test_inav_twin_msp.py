@@ -7,6 +7,7 @@ import contextlib
 import math
 import time
 
+from faithpilot import clock
 from faithpilot.drivers import msp_codec as msp
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.inav_msp import MspLink
@@ -204,3 +205,54 @@ def test_a_stalled_caller_is_released_by_the_link_itself():
 
     released_after_s = asyncio.run(main())
     assert 0.09 < released_after_s < 0.3
+
+
+def test_the_pilot_switch_is_known_within_one_control_tick():
+    """Issue 16 item 11: the box state came from MSP2_INAV_STATUS polled at 20 Hz, so overrides went on for up to
+    42 ms (1-3 frames) after the pilot switched the override mode off. A stand-in for the control loop flies while
+    the telemetry says the box is on and releases otherwise, every 20 ms tick; the clock runs at a quarter of real
+    time, so a starved thread costs a quarter of its delay in clock time. Counted in frames and status polls."""
+    tick_s = 0.02
+
+    async def control_loop(link):
+        while True:
+            tel = link.telemetry
+            if tel is not None and tel.override_mode_active:
+                await link.send_rc(RcFrame(roll_us=1600, throttle_us=1420))
+            else:
+                await link.release()
+            await clock.sleep(tick_s)
+
+    def frames_since(twin, t_s):
+        return [c.t_s for c in twin.commands if c.name == msp.MSP_SET_RAW_RC and c.t_s >= t_s]
+
+    async def main():
+        twin = InavTwin("msp")
+        twin.set_pilot(BOX_ON)
+        link = _msp_link(twin)
+        async with running(twin, link):
+            control = asyncio.create_task(control_loop(link))
+            assert await wait_until(lambda: twin.override_active and link.telemetry.override_mode_active, 8.0)
+            after_switch = []
+            for trial in range(8):
+                await clock.sleep(0.1 + 0.0025 * trial)  # the switch at every phase of the tick
+                switched_s = clock.monotonic_s()
+                twin.set_pilot(BOX_OFF)
+                assert await wait_until(lambda: link.telemetry.override_mode_active is False, 2.0)
+                await clock.sleep(3 * tick_s)
+                after_switch.append(frames_since(twin, switched_s))
+                twin.set_pilot(BOX_ON)  # back within 200 ms: iNav's override link never lost its frames
+                assert await wait_until(lambda: len(frames_since(twin, clock.monotonic_s() - tick_s)) > 0, 2.0)
+            control.cancel()
+            return after_switch, [c.name for c in twin.commands]
+
+    clock.set_speed(0.25)
+    try:
+        after_switch, log = asyncio.run(main())
+    finally:
+        clock.reset()
+    # At most the frame of the tick during which the pilot switched: the status polled right behind it told.
+    assert max(len(frames) for frames in after_switch) <= 1, after_switch
+    # The cause: every RC frame is followed by a status poll before the next frame goes out.
+    frames = [i for i, name in enumerate(log) if name == msp.MSP_SET_RAW_RC]
+    assert len(frames) > 50 and all(msp.MSP2_INAV_STATUS in log[a + 1:b] for a, b in zip(frames, frames[1:]))

@@ -4,13 +4,17 @@ iNav applies MSP_SET_RAW_RC only while the "MSP RC OVERRIDE" mode (permanent box
 channels in its `msp_override_channels`; the pilot switches that mode, so the pilot can always take over. `release()`
 simply stops sending: iNav holds the last values ~0.9 s, then hands the channels back to the pilot's receiver.
 
-Telemetry is polled: MSP_RC, MSP_ATTITUDE, MSP_RAW_IMU and MSP2_INAV_STATUS once per telemetry period, one command in
-flight at a time; MSP_BOXIDS once at start to find the override and failsafe boxes' bits in the status mode mask.
+Telemetry is polled, one command in flight at a time: MSP2_INAV_STATUS (armed, the override box, failsafe) every
+control tick, right behind the tick's MSP_SET_RAW_RC (every RC period while released), so the pilot's switch is
+known within one tick; MSP_ATTITUDE, MSP_RAW_IMU and MSP_RC once per telemetry period; MSP_BOXIDS once at start to
+find the override and failsafe boxes' bits in the status mode mask. (iNav serves one MSP command per 10 ms serial
+task pass, hardware_protocols.md D2: at 50 Hz RC and 20 Hz telemetry this asks for 160 commands/s.)
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import structlog
@@ -25,7 +29,8 @@ from faithpilot.queues import count_drop
 
 log = structlog.get_logger()
 
-POLLED = (msp.MSP2_INAV_STATUS, msp.MSP_ATTITUDE, msp.MSP_RAW_IMU, msp.MSP_RC)
+#: Polled once per telemetry period; MSP2_INAV_STATUS goes every control tick.
+POLLED = (msp.MSP_ATTITUDE, msp.MSP_RAW_IMU, msp.MSP_RC)
 #: iNav answers within one serial-task pass (100 Hz); after this a poll counts as lost and the next one goes out.
 REPLY_TIMEOUT_S = 0.1
 
@@ -48,6 +53,7 @@ class MspLink(SerialFcLinkBase):
         self._decoder = msp.MspDecoder(name)
         self._awaiting: int | None = None
         self._answered = asyncio.Event()
+        self._ticked = asyncio.Event()  # send_rc wrote a control tick's frame: poll the status behind it
         self.box_ids: tuple[int, ...] | None = None
         self._override_bit: int | None = None
         self._failsafe_bit: int | None = None
@@ -61,6 +67,10 @@ class MspLink(SerialFcLinkBase):
     # ----- FlightControllerLink -----------------------------------------------------------------------------------
     async def run(self) -> None:
         await self._serve(self._poll_loop)
+
+    async def send_rc(self, frame: RcFrame) -> None:
+        await super().send_rc(frame)
+        self._ticked.set()
 
     async def release(self) -> None:
         if self._frame is not None:
@@ -103,12 +113,22 @@ class MspLink(SerialFcLinkBase):
         while self.box_ids is None:
             if not await self._command(msp.MSP_BOXIDS):
                 await clock.sleep(0.2)
+        tick_s = 1.0 / self.settings.rc_rate_hz
         period_s = 1.0 / self.settings.telemetry_rate_hz
+        next_round_s = clock.monotonic_s()
         while True:
-            start = clock.monotonic_s()
-            for cmd in POLLED:
-                await self._command(cmd)
-            await clock.sleep(max(0.0, start + period_s - clock.monotonic_s()))
+            # Behind each control tick's RC frame (iNav has applied it, and its RX task has seen the pilot's switch as
+            # of then), or one RC period after the last status while no frames go out.
+            with contextlib.suppress(TimeoutError):
+                async with clock.timeout(tick_s):
+                    await self._ticked.wait()
+            self._ticked.clear()
+            await self._command(msp.MSP2_INAV_STATUS)
+            now = clock.monotonic_s()
+            if now >= next_round_s:
+                for cmd in POLLED:
+                    await self._command(cmd)
+                next_round_s = max(next_round_s + period_s, now)
 
     # ----- receiving ----------------------------------------------------------------------------------------------
     def _on_bytes(self, data: bytes) -> None:

@@ -80,7 +80,8 @@ class FlightControllerSettings(Section):
     baud: int = Field(115200, gt=0)
     #: Rate of RC frames sent to iNav, Hz (iNav drops the link after 100-200 ms without one).
     rc_rate_hz: float = Field(50.0, ge=20.0, le=100.0)
-    #: Rate of telemetry polls (MSP) or requested streams (MAVLink), Hz.
+    #: Rate of the telemetry polls (MSP: ATTITUDE, RAW_IMU, RC; the status goes every RC period) or of the requested
+    #: streams (MAVLink), Hz.
     telemetry_rate_hz: float = Field(20.0, ge=1.0, le=50.0)
     #: iNav's `msp_override_channels`: bit i = internal channel i (0 roll, 1 pitch, 2 yaw, 3 throttle, 4 AUX1...).
     msp_override_mask: int = Field(0b1111, ge=1, le=0xFFFF)
