@@ -112,6 +112,15 @@ class DatasetReplay:
     batches: np.ndarray  # BATCH_DTYPE, t_us = batch end
     true_foe_px: np.ndarray | None  # (n, 2) undistorted px, NaN where undefined
     course_error_deg: np.ndarray | None
+    #: Per batch, where the FOE estimator put the course: "in view", the border it lies beyond ("left", "right",
+    #: "up", "down"; FAITH clamps its point to the view, so its own verdict is kept, not the point's), or "none".
+    foe_sides: list[str]
+
+
+def foe_where(foe) -> str:
+    if foe is None or not math.isfinite(foe.x_px):
+        return "none"
+    return "in view" if foe.bounded else (foe.side or "none")
 
 
 def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig, mocap=None) -> DatasetReplay:
@@ -129,15 +138,17 @@ def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig
     imu_idx = np.searchsorted(imu["t_us"], edges, side="right")
     state = PipelineState.create(config)
     rows = np.zeros(len(edges) - 1, dtype=BATCH_DTYPE)
+    sides = []
     for i in range(len(edges) - 1):
         result = run_batch(events[ev_idx[i]: ev_idx[i + 1]], imu[imu_idx[i]: imu_idx[i + 1]], state, config)
+        sides.append(foe_where(result.foe))
         rows[i]["t_us"] = edges[i + 1]
         rows[i]["events_start"], rows[i]["events_stop"] = ev_idx[i], ev_idx[i + 1]
         rows[i]["imu_start"], rows[i]["imu_stop"] = imu_idx[i], imu_idx[i + 1]
         for key, value in batch_summary(result).items():
             rows[i][key] = value
     if mocap is None:
-        return DatasetReplay(rows, None, None)
+        return DatasetReplay(rows, None, None, sides)
     from faithpilot.camera import CameraModel
     from faithpilot.sim.trajectory import course_error_deg, foe_truth
 
@@ -145,7 +156,7 @@ def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig
     t_s = np.clip((rows["t_us"] - mocap.t0_us) * 1e-6, 0.0, mocap.duration_s)
     tx, ty, _ = foe_truth(mocap.states(t_s), camera)
     error = course_error_deg(rows["foe_x_px"], rows["foe_y_px"], tx, ty, camera)
-    return DatasetReplay(rows, np.column_stack([tx, ty]), error)
+    return DatasetReplay(rows, np.column_stack([tx, ty]), error, sides)
 
 
 # ----- CLI ---------------------------------------------------------------------------------------------------------
@@ -190,25 +201,16 @@ def dataset_config(config: FaithpilotConfig, calib, calib_source: str | None,
     return config, notes
 
 
-def _foe_side(x_px: float, y_px: float, width_px: int, height_px: int) -> str:
-    if not math.isfinite(x_px):
-        return "none"
-    if 0 <= x_px <= width_px - 1 and 0 <= y_px <= height_px - 1:
-        return "in view"
-    return "left" if x_px < 0 else "right" if x_px > width_px - 1 else "above" if y_px < 0 else "below"
-
-
 def print_dataset(result: DatasetReplay, config: FaithpilotConfig, t0_us: int) -> None:
     """Every batch's decision, then the totals."""
     b = result.batches
-    w, h = config.camera.width_px, config.camera.height_px
-    sides = [_foe_side(x, y, w, h) for x, y in zip(b["foe_x_px"], b["foe_y_px"])]
+    sides = result.foe_sides
     print("   t (s)  events   flow  FOE x px  FOE y px  where     TTC s  collision  roll")
     for row, side in zip(b, sides):
         print(f"{(row['t_us'] - t0_us) * 1e-6:8.3f} {row['events_stop'] - row['events_start']:7d} {row['n_flow']:6d} "
               f"{row['foe_x_px']:9.1f} {row['foe_y_px']:9.1f}  {side:<8} {row['ttc_s']:6.2f}  "
               f"{'YES' if row['collision'] else 'no':>9}  {int(row['roll_direction']):+d}")
-    counts = {side: sides.count(side) for side in ("in view", "left", "right", "above", "below", "none")}
+    counts = {side: sides.count(side) for side in ("in view", "left", "right", "up", "down", "none")}
     print(f"batches: {len(b)}, flow vectors: {int(b['n_flow'].sum())}, collision batches: {int(b['collision'].sum())}")
     print("FOE: " + ", ".join(f"{name} {n}" for name, n in counts.items()) + f" (of {len(b)} batches)")
     if result.course_error_deg is not None:

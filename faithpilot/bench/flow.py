@@ -6,6 +6,7 @@ core after warm-up; accuracy is the median relative speed error per speed and or
 
     faithpilot bench flow                    # throughput + accuracy table
     faithpilot bench flow --compile-check    # also: first-compile time, then a second process loading the cache
+    faithpilot bench flow --real DIR --calib fx,fy,cx,cy [--against KEY=VALUE]   # real rotation, gyro truth
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import time
 
 import numpy as np
 
+from faithpilot.bench import flow_real
 from faithpilot.camera import CameraModel
 from faithpilot.pipeline.flow import FlowState, normal_flow
 from faithpilot.pipeline.settings import FlowSettings
@@ -155,9 +157,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--events-per-crossing", type=int, default=1,
                         help="accuracy cases: events each edge fires per pixel (a high-contrast edge fires several)")
     parser.add_argument("--compile-check", action="store_true", help="also time the first compile and a cached start")
+    flow_real.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.real is not None:
+        return flow_real.run_real(args)
     if args.repeats < 1 or args.duration_ms <= 0 or args.speed <= 0 or args.travel_px <= 0 or args.events_per_crossing < 1:
         print("faithpilot bench flow: --repeats, --duration-ms, --speed, --travel-px, --events-per-crossing must be "
               "positive", file=sys.stderr)

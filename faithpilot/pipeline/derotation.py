@@ -96,6 +96,12 @@ def _rotational_flow_kernel(x_px, y_px, omega, fx, fy, cx, cy, u_out, v_out):
 
 
 @njit
+def _rotational_flow_each_kernel(x_px, y_px, omega, fx, fy, cx, cy, u_out, v_out):
+    for i in range(x_px.shape[0]):
+        u_out[i], v_out[i] = _rotation_at(x_px[i], y_px[i], omega[i], fx, fy, cx, cy)
+
+
+@njit
 def _derotate_kernel(x_px, y_px, u, v, omega, fx, fy, cx, cy):
     """In place on u, v: with n = (u, v)/|m|, (|m| - rot.n) n = (u, v) (1 - rot.(u, v)/|m|^2)."""
     for i in range(x_px.shape[0]):
@@ -131,6 +137,21 @@ def rotational_flow(x_px, y_px, omega_cam_radps, camera: CameraModel) -> tuple[n
     v = np.empty(x.shape[0])
     _rotational_flow_kernel(x, y, omega, *_intrinsics(camera), u, v)
     return u.reshape(shape), v.reshape(shape)
+
+
+def rotational_flow_each(x_px, y_px, omega_cam_radps, camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """As rotational_flow, with one rate per position: omega_cam_radps (n, 3) rad/s, x_px, y_px (n,) undistorted
+    px; the true flow of a pure-rotation recording at each of its vectors."""
+    omega = np.ascontiguousarray(omega_cam_radps, dtype=np.float64)
+    x = np.ascontiguousarray(x_px, dtype=np.float64)
+    y = np.ascontiguousarray(y_px, dtype=np.float64)
+    if omega.shape != (x.shape[0], 3) or x.shape != y.shape or not np.isfinite(omega).all():
+        raise ValueError(f"rotational_flow_each: need x, y of shape (n,) and n x 3 finite rates (rad/s), got "
+                         f"{x.shape}, {y.shape}, {omega.shape}")
+    u = np.empty(x.shape[0])
+    v = np.empty(x.shape[0])
+    _rotational_flow_each_kernel(x, y, omega, *_intrinsics(camera), u, v)
+    return u, v
 
 
 def derotate(flow: np.ndarray, omega_cam_radps: np.ndarray, camera: CameraModel) -> np.ndarray:

@@ -28,8 +28,7 @@ import secrets
 import numpy as np
 
 from faithpilot.jit import njit
-from faithpilot.pipeline.foe.geometry import (NO_ESTIMATE, Estimate, Vectors, feasible_region_bbox, side_of_touch,
-                                              touches_border)
+from faithpilot.pipeline.foe.geometry import NO_ESTIMATE, Estimate, Vectors, feasible_region_bbox, side_of_region
 
 
 @njit
@@ -204,12 +203,11 @@ def faith(vec: Vectors, seed: int | None, width_px: float, height_px: float, *, 
     # Boundedness from all vectors consistent with the estimate, not from the best hull alone: the stop rule
     # ends an iteration after about five vectors, whose hull is open towards some border wherever the FOE is.
     region = feasible_region_bbox(a, b, c, x_px, y_px, float(tolerance), float(width_px), float(height_px))
-    touch = touches_border(*region, width_px, height_px)
     support = score / vec.n
     if region_centre:
         # The support is counted afresh at the new point.
         x_px = 0.5 * (region[0] + region[1])
         y_px = 0.5 * (region[2] + region[3])
         support = None
-    side = side_of_touch(*touch, x_px, y_px, width_px, height_px)
+    side = side_of_region(*region, x_px, y_px, width_px, height_px)
     return Estimate(x_px, y_px, side is None, side, support=support, region=tuple(float(r) for r in region))

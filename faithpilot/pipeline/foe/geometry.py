@@ -128,6 +128,23 @@ def side_of_touch(left: bool, right: bool, up: bool, down: bool, x_px: float, y_
     return min(touched)[1] if touched else None
 
 
+def side_of_region(x_min: float, x_max: float, y_min: float, y_max: float, x_px: float, y_px: float,
+                   width_px: float, height_px: float) -> str | None:
+    """Of the image borders a feasible region's bounding box reaches, the one it lies along for the largest part of
+    that border's length: where the course lies (None when it reaches none, i.e. the FOE is in view).
+
+    A sideways course's region is a band along one border that also reaches the two borders beside it for a short
+    stretch; the nearest touched border to the estimate (side_of_touch) then flips between them with the hull's y.
+    Equal fractions (a corner) go to the border nearest the estimate."""
+    left, right, up, down = touches_border(x_min, x_max, y_min, y_max, width_px, height_px)
+    along_x = (min(x_max, width_px) - max(x_min, 0.0)) / width_px
+    along_y = (min(y_max, height_px) - max(y_min, 0.0)) / height_px
+    nearest = {"left": x_px, "right": width_px - x_px, "up": y_px, "down": height_px - y_px}
+    touched = [(-along_y, nearest[s], s) for s, hit in (("left", left), ("right", right)) if hit]
+    touched += [(-along_x, nearest[s], s) for s, hit in (("up", up), ("down", down)) if hit]
+    return min(touched)[2] if touched else None
+
+
 def side_of_point(x_px: float, y_px: float, width_px: float, height_px: float) -> str | None:
     """For a point estimate: the border it lies beyond (or on), None when strictly inside the image."""
     # Unclamped distances: the border overshot furthest wins (its distance is the most negative).
