@@ -32,6 +32,7 @@ from faithpilot.control.state_machine import Mode
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.logs import configure_logging
+from faithpilot.pipeline.gyro_bias import GyroBiasEstimator
 from faithpilot.queues import DROPS, LatestQueue, count_drop
 from faithpilot.sdnotify import Notifier
 
@@ -251,6 +252,9 @@ class FlightProcess:
         self.core = core or FlightCore(config)
         self.notifier = notifier or Notifier()
         self.stats = stats or FlightStats()
+        #: The gyro's bias, gathered from the camera's IMU while telemetry says disarmed and the vehicle is still,
+        #: subtracted before the samples are batched (a recording holds the samples the pipeline derotated with).
+        self.gyro_bias = GyroBiasEstimator(config.pipeline.gyro_bias)
         batch_us = round(config.pipeline.batch_ms * 1000)
         self.batcher = EventBatcher(batch_us, imu_history_us=config.pipeline.derotation.gyro_window_us,
                                     reset_tolerance_us=round(config.pipeline.timestamp_reset_ms * 1000))
@@ -276,6 +280,8 @@ class FlightProcess:
         if len(imu):
             self.core.observe_imu(now)
             self.stats.count("imu", len(imu))
+            self.gyro_bias.update(imu)
+            imu = self.gyro_bias.correct(imu)
         for batch in self.batcher.push(events, imu, now):
             self.batches.offer(batch)
 
@@ -327,6 +333,7 @@ class FlightProcess:
             tel = fc.telemetry
             if tel is not None and tel is not last_tel:
                 self.core.observe_telemetry(tel)
+                self.gyro_bias.set_armed(tel.armed)
                 last_tel = tel
             if pilot is not None and pilot.latest is not None and pilot.latest_t_us != last_pilot_t:
                 self.core.observe_pilot(pilot.latest_t_us, pilot.latest)
@@ -380,6 +387,7 @@ class FlightProcess:
                 drops=dict(DROPS),
                 pipeline_latency=_summary_us(s.pipeline_latency_us),
                 tick_lateness=_summary_us(s.tick_lateness_us),
+                gyro_bias=self.gyro_bias.describe(),
             )
             s.reset_period()
 

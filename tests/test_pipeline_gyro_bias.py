@@ -253,3 +253,89 @@ def test_the_lateral_boxes_recording_counts_as_still_after_its_first_second():
 def test_the_roll_recording_is_never_still():
     est = estimate_bias(read_ecd_folder(REAL / "davis240c_roll_disk").imu, SETTINGS)
     assert not est.estimated and est.moving_windows == 1  # 1.6 s: one whole window, rolling at 12-46 °/s
+
+
+# ----- the flight process ------------------------------------------------------------------------------------------
+class StillCamera:
+    """Events (a column sweeping right) and 1 kHz IMU samples of a camera at rest with gyro bias BIAS, its clock
+    running with real time from the first read; from `drift_from_us` of its clock the bias is BIAS + 0.02 rad/s."""
+
+    def __init__(self, drift_from_us: int):
+        self.drift_from_us = drift_from_us
+
+    async def run(self, on_data) -> None:
+        import asyncio
+        import time
+
+        from faithpilot.types import make_events
+
+        start_s, t_us = time.monotonic(), 0
+        while True:
+            await asyncio.sleep(0.005)
+            now_us = int((time.monotonic() - start_s) * 1e6) // 1000 * 1000
+            if now_us <= t_us:
+                continue
+            t = np.arange(t_us, now_us, 100, dtype=np.int64)
+            events = make_events(t, (t // 1000) % 240, np.arange(t.size) % 180, np.ones(t.size))
+            imu = noisy_imu(t_us, now_us, seed=t_us)
+            drifted = imu["t_us"] >= self.drift_from_us
+            for name in GYRO:
+                imu[name][drifted] += 0.02
+            t_us = now_us
+            on_data(events, imu)
+
+
+class ImuRecordingPipeline:
+    """Stands in for run_batch: keeps each batch's IMU samples, decides nothing."""
+
+    def __init__(self):
+        self.imu = []
+
+    def __call__(self, events, imu):
+        from test_app_fakes import ScriptedDecision
+
+        self.imu.append(imu)
+        return type("Result", (), {"decision": ScriptedDecision(False, 0, "recording")})()
+
+
+def test_the_flight_process_estimates_while_disarmed_subtracts_and_holds_once_armed():
+    import asyncio
+
+    from faithpilot.app import EXIT_OK, Devices, FlightProcess
+    from faithpilot.config import FaithpilotConfig
+    from faithpilot.sdnotify import Notifier
+    from test_app_fakes import FakeFc, FakeRange
+
+    config = FaithpilotConfig.model_validate({"logging": {"status_period_s": 0.25},
+                                              "pipeline": {"gyro_bias": {"window_ms": 300.0}}})
+    fc = FakeFc()
+    fc.armed = False
+    pipeline = ImuRecordingPipeline()
+    devices = Devices(StillCamera(drift_from_us=1_300_000), FakeRange(), fc, pipeline=pipeline)
+    process = FlightProcess(config, devices, notifier=Notifier({}))
+
+    async def main():
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        loop.call_later(1.0, fc.set, True)  # armed at 1 s; the camera's bias drifts from 1.3 s of its clock on
+        loop.call_later(1.8, stop.set)
+        return await process.run(stop)
+
+    with capture_logs() as logs:
+        assert asyncio.run(main()) == EXIT_OK
+    status = [e["gyro_bias"] for e in logs if e["event"] == "status"]
+    # The first status line comes before 0.3 s of the camera's clock: no window can have closed yet.
+    assert status[0].startswith("gyro bias not yet estimated") and "held while armed" in status[-1]
+    assert [e["event"] for e in logs if e["event"].startswith("gyro_bias")] == ["gyro_bias_estimated",
+                                                                                "gyro_bias_held"]
+    est = process.gyro_bias
+    assert est.armed and 2 <= est.still_windows <= 4 and np.abs(est.bias_radps - BIAS).max() < 1e-3
+    # What the pipeline was given: the raw gyro until the first window closed (the camera's read that closed it at
+    # 0.3 s is corrected whole), then the gyro less the bias; the drift after arming is not absorbed into the held
+    # estimate, so it reaches derotation whole.
+    imu = np.concatenate(pipeline.imu)
+    imu = imu[np.unique(imu["t_us"], return_index=True)[1]]  # batches overlap by the derotation window
+    t_us = imu["t_us"]
+    assert np.abs(gyro(imu[t_us < 200_000]).mean(axis=0) - BIAS).max() < 1e-3
+    assert np.abs(gyro(imu[(t_us >= 400_000) & (t_us < 1_300_000)]).mean(axis=0)).max() < 1e-3
+    assert gyro(imu[t_us >= 1_300_000]).mean(axis=0) == pytest.approx(np.full(3, 0.02), abs=1e-3)
