@@ -35,6 +35,8 @@ from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
 FORMAT = "faithpilot-recording"
 VERSION = 1
 MAX_AUX = 14
+#: Telemetry.unfit_reason is kept up to this many characters (the MAVLink rate advice is under 200).
+UNFIT_REASON_CHARS = 240
 
 CALL_KINDS = ("dvs", "imu", "range", "telemetry", "pilot", "decision", "tick")
 KIND = {name: i for i, name in enumerate(CALL_KINDS)}
@@ -67,6 +69,7 @@ TELEMETRY_DTYPE = np.dtype(
         ("r_radps", np.float64),
         ("has_rc", np.bool_),
         ("rc", RC_DTYPE),
+        ("unfit_reason", f"U{UNFIT_REASON_CHARS}"),  # Telemetry.unfit_reason (absent in older recordings: "")
     ]
 )
 #: One pipeline batch: its inputs (slices of `events` / `imu`) and the result that was flown.
@@ -120,6 +123,7 @@ def telemetry_row(tel: Telemetry) -> np.ndarray:
     row["has_rc"] = tel.rc is not None
     if tel.rc is not None:
         row["rc"] = rc_row(tel.t_us, tel.rc)
+    row["unfit_reason"] = tel.unfit_reason
     return row
 
 
@@ -130,6 +134,7 @@ def telemetry_from_row(row) -> Telemetry:
         failsafe=bool(row["failsafe"]), roll_rad=float(row["roll_rad"]), pitch_rad=float(row["pitch_rad"]),
         yaw_rad=float(row["yaw_rad"]), p_radps=float(row["p_radps"]), q_radps=float(row["q_radps"]),
         r_radps=float(row["r_radps"]), rc=frame_from_row(row["rc"]) if row["has_rc"] else None,
+        unfit_reason=str(row["unfit_reason"]) if "unfit_reason" in row.dtype.names else "",
     )
 
 

@@ -204,7 +204,8 @@ def test_garbage_on_serial_lines_is_dropped_and_flight_goes_on():
 
 def test_mavlink_pilot_switch_passes_the_pilot_through_within_one_tick():
     """MAVLink backend: faithpilot is iNav's only receiver and reads the pilot's CRSF receiver. Flipping the override
-    switch hands the sticks to the pilot on the next control tick: iNav then gets the pilot's own channels."""
+    switch hands the sticks to the pilot with the CRSF frame that carries it: iNav then gets the pilot's own channels.
+    (faithpilot takes over only after rate_window_s of telemetry, its rates measured.)"""
     config = CONFIG.model_copy(update={"drivers": CONFIG.drivers.model_copy(update={
         "flight_controller": CONFIG.drivers.flight_controller.model_copy(update={"backend": "mavlink"})})})
     events, imu = edge_stream(4_000_000)
@@ -212,7 +213,7 @@ def test_mavlink_pilot_switch_passes_the_pilot_through_within_one_tick():
 
     def during(rig):
         async def script(process):
-            await wait_mode(process, Mode.CRUISE)
+            await wait_mode(process, Mode.CRUISE, timeout_s=config.drivers.flight_controller.rate_window_s + 3.0)
             await asyncio.sleep(0.4)
             marks["switch_s"] = time.monotonic()
             rig.set_pilot(pilot_frame(rig.config, override_on=False, throttle_us=1300))
@@ -220,7 +221,8 @@ def test_mavlink_pilot_switch_passes_the_pilot_through_within_one_tick():
 
         return script
 
-    code, process, rig = run(lambda: TwinRig(config, events, imu, pipeline=ScriptedPipeline()), 2.4, during)
+    seconds = config.drivers.flight_controller.rate_window_s + 2.4
+    code, process, rig = run(lambda: TwinRig(config, events, imu, pipeline=ScriptedPipeline()), seconds, during)
     assert code == 0
     frames = rig.rc_commands()
     before = [w for t, w in frames if t < marks["switch_s"]]
@@ -228,6 +230,8 @@ def test_mavlink_pilot_switch_passes_the_pilot_through_within_one_tick():
     after = [(t, w) for t, w in frames if t >= marks["switch_s"]]
     pilot_s = next(t for t, w in after if (w[1], w[2]) == (1500, 1300))  # pitch, throttle: the pilot's
     crsf_period_s = 1.0 / 150.0
+    # The switch's own CRSF frame is forwarded at once (test_mavlink_link checks that exactly); the bound here leaves
+    # one control period for a loaded machine.
     assert pilot_s - marks["switch_s"] <= PERIOD_S + crsf_period_s + 0.01
     assert all((w[1], w[2]) == (1500, 1300) for t, w in after if t > pilot_s)  # pure pass-through from then on
     assert process.core.history[-1].cause == "override switch on pilot"

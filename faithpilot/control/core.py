@@ -121,6 +121,9 @@ class FlightCore:
             if failsafe.action >= Action.DESCEND:
                 self._refuse(f"not engaging: {', '.join(failsafe.reasons)}")
                 return self._release("manual: waiting for healthy inputs")
+            if self._telemetry.unfit_reason:  # e.g. iNav streams too slowly to fly on (MAVLink)
+                self._refuse(f"not engaging: {self._telemetry.unfit_reason}")
+                return self._release("manual: waiting for the flight controller's telemetry")
             self._engage(now_us)
         elif self.mode is not Mode.FAILSAFE and failsafe.action >= Action.DESCEND:
             self._enter_failsafe(failsafe, now_us)

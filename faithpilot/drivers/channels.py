@@ -34,6 +34,12 @@ class RcFrame:
         return replace(self, **values)
 
 
+def pilot_has_control(frame: RcFrame, settings: ChannelSettings) -> bool:
+    """The pilot's override switch (MAVLink backend, read on CRSF) says "pilot flies", or the frame lacks it."""
+    switch_us = frame.channel_us(settings.override_switch_channel)
+    return switch_us is None or switch_us > settings.override_switch_pilot_above_us
+
+
 def to_wire(frame: RcFrame, settings: ChannelSettings) -> list[int]:
     """Named frame -> `settings.count` values in wire order, each clamped to [min_us, max_us]."""
     flight = [getattr(frame, _LETTER_TO_NAME[letter]) for letter in settings.wire_order]

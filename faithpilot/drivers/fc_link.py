@@ -42,6 +42,9 @@ class Telemetry:
     r_radps: float
     #: The RC channels iNav sees, by name; None until first reported.
     rc: RcFrame | None
+    #: Why faithpilot must not take over on this link yet, naming what to change (MAVLink: a stream iNav delivers
+    #: below its minimum rate, or the rates not measured yet); empty when nothing stands in the way.
+    unfit_reason: str = ""
 
 
 class FlightControllerLink(Protocol):

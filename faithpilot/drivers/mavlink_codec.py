@@ -32,6 +32,26 @@ STREAMS = {
     "SYS_STATUS": (mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, mavlink.MAVLINK_MSG_ID_SYS_STATUS),
 }
 
+#: iNav's CLI setting for the rate of each message faithpilot reads. Builds that ignore REQUEST_DATA_STREAM and
+#: SET_MESSAGE_INTERVAL send at these settings only, and send HEARTBEAT with VFR_HUD on extra2 [INAV
+#: telemetry/mavlink.c processMAVLinkTelemetry].
+INAV_RATE_SETTINGS = {
+    "ATTITUDE": "mavlink_extra1_rate",
+    "HEARTBEAT": "mavlink_extra2_rate",
+    "RC_CHANNELS": "mavlink_rc_chan_rate",
+    "SYS_STATUS": "mavlink_ext_status_rate",
+}
+#: iNav's MAVLink telemetry scheduler runs at this rate (TELEMETRY_MAVLINK_MAXRATE), Hz.
+INAV_TELEMETRY_HZ = 50
+
+
+def inav_delivered_rate_hz(setting_hz: int) -> float:
+    """The rate iNav's scheduler delivers for a stream-rate setting: one message every 50 // setting + 1 ticks of
+    its 50 Hz task (mavlinkStreamTrigger), so 2 gives 1.92 Hz, 10 gives 8.33 Hz, 20 gives 16.7 Hz, 26..50 give 25 Hz."""
+    if setting_hz <= 0:
+        return 0.0
+    return INAV_TELEMETRY_HZ / (INAV_TELEMETRY_HZ // min(int(setting_hz), INAV_TELEMETRY_HZ) + 1)
+
 
 class MavlinkCodec:
     """One MAVLink endpoint (our system/component id). `receive_data` + `next_message`, `encode`."""

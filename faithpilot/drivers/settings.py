@@ -90,6 +90,20 @@ class FlightControllerSettings(Section):
     mavlink_target_system: int = Field(1, ge=1, le=255)
     #: Telemetry older than this marks the link lost, ms.
     link_timeout_ms: int = Field(300, ge=50, le=5000)
+    #: MAVLink: faithpilot takes over only once iNav delivers ATTITUDE (iNav's mavlink_extra1_rate) and HEARTBEAT
+    #: (mavlink_extra2_rate on builds that ignore stream requests) at least this often, counted over the last
+    #: rate_window_s, Hz. iNav's scheduler delivers at most 25 Hz per stream.
+    min_attitude_rate_hz: float = Field(10.0, gt=0.0, le=25.0)
+    min_heartbeat_rate_hz: float = Field(0.5, gt=0.0, le=25.0)
+    rate_window_s: float = Field(2.0, ge=0.5, le=10.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        lowest_hz = min(self.min_attitude_rate_hz, self.min_heartbeat_rate_hz)
+        if self.rate_window_s * lowest_hz < 1.0:
+            raise ValueError(f"rate_window_s = {self.rate_window_s} s must hold one message at the lowest minimum "
+                             f"rate ({lowest_hz:g} Hz): at least {1 / lowest_hz:g} s")
+        return self
 
 
 class CrsfSettings(Section):

@@ -8,7 +8,10 @@ What it models (hardware_protocols.md D1-D4):
 * MAVLink: the twin's only receiver is RC_CHANNELS_OVERRIDE (0 / 65535 "no change"; 65534 too on ch 9-18). Signal
   lost 100 ms after the last frame, failsafe at 200 ms + failsafe_delay×100 ms, recovery after 200 ms +
   failsafe_recovery_delay×100 ms of frames. Telemetry streams at the rates requested by REQUEST_DATA_STREAM or
-  SET_MESSAGE_INTERVAL; HEARTBEAT at 1 Hz with SAFETY_ARMED and CRITICAL in failsafe.
+  SET_MESSAGE_INTERVAL; HEARTBEAT at 1 Hz with SAFETY_ARMED and CRITICAL in failsafe. With
+  `honours_rate_requests=False` it is an older build that ignores both requests (and answers no COMMAND_LONG):
+  each stream goes out at its `mavlink_*_rate` setting through iNav's 50 Hz scheduler
+  (mavlink_codec.inav_delivered_rate_hz), HEARTBEAT with VFR_HUD on extra2.
 * Every RX cycle (each accepted RC frame, and `rx_rate_hz` ticks between) calls `on_rc(frame, t_s)` with the
   channels iNav would fly; every command received is recorded with its time (faithpilot.clock) in `commands`.
 Simplifications: a flight channel outside 885..2115 is held and its frame does not refresh the link timer (iNav
@@ -34,7 +37,9 @@ from faithpilot import clock as process_clock
 from faithpilot.drivers import msp_codec as msp
 from faithpilot.drivers.channels import RcFrame, from_internal, from_wire, to_internal
 from faithpilot.drivers.errors import LocalProtocolError, RemoteProtocolError
-from faithpilot.drivers.mavlink_codec import MAV_MODE_FLAG_SAFETY_ARMED, MavlinkCodec, rc_override_values
+from faithpilot.drivers.mavlink_codec import (
+    INAV_RATE_SETTINGS, MAV_MODE_FLAG_SAFETY_ARMED, MavlinkCodec, inav_delivered_rate_hz, rc_override_values,
+)
 from faithpilot.drivers.settings import ChannelSettings
 from faithpilot.queues import count_drop
 
@@ -43,6 +48,9 @@ log = structlog.get_logger()
 RX_MIN_US, RX_MAX_US = 885, 2115
 #: MAVLink RX: the array's content before the first frame.
 MAVLINK_INITIAL_US = 992
+#: iNav's stream-rate settings and their defaults, Hz [INAV fc/settings.yaml].
+INAV_DEFAULT_RATES = {"mavlink_ext_status_rate": 2, "mavlink_rc_chan_rate": 1, "mavlink_pos_rate": 2,
+                      "mavlink_extra1_rate": 2, "mavlink_extra2_rate": 2, "mavlink_extra3_rate": 1}
 
 
 class RxState(Enum):
@@ -199,11 +207,14 @@ class InavTwin(PtyDevice):
         rx_rate_hz: float = 100.0,
         rc_channel_count: int = 16,
         system_id: int = 1,
+        honours_rate_requests: bool = True,
+        mavlink_rates: dict[str, int] | None = None,
         on_rc: Callable[[RcFrame, float], None] | None = None,
         clock: Callable[[], float] = process_clock.monotonic_s,
         name: str = "inav_twin",
     ):
-        """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` themselves."""
+        """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` themselves.
+        `mavlink_rates`, `honours_rate_requests`: see `configure_rates`."""
         if protocol not in ("msp", "mavlink"):
             raise ValueError(f"InavTwin protocol must be 'msp' or 'mavlink', got {protocol!r}")
         super().__init__(name)
@@ -236,7 +247,7 @@ class InavTwin(PtyDevice):
         self._mav_us = [MAVLINK_INITIAL_US] * 18
         self._mav_timer = main_rx_timer(0.1, failsafe_delay, failsafe_recovery_delay)
         self._codec = MavlinkCodec(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, name)
-        self.stream_rates_hz = {"ATTITUDE": 2.0, "RC_CHANNELS": 1.0, "SYS_STATUS": 2.0}
+        self.configure_rates(mavlink_rates, honours_rate_requests)
 
         self._held: RcFrame = RcFrame(aux_us=(1500,) * (rc_channel_count - 4))
         self.flying: RcFrame = self._held
@@ -263,6 +274,20 @@ class InavTwin(PtyDevice):
     def set_armed(self, armed: bool | None) -> None:
         """Force armed / disarmed; None follows the arm channel of the flown channels (> 1700 arms, < 1300 disarms)."""
         self._armed_setting = armed
+
+    def configure_rates(self, mavlink_rates: dict[str, int] | None = None, honours_requests: bool = True) -> None:
+        """iNav's `mavlink_*_rate` settings (INAV_DEFAULT_RATES for those not given), and whether this build honours
+        REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL (False: an older build, HEARTBEAT on extra2)."""
+        unknown = set(mavlink_rates or {}) - set(INAV_DEFAULT_RATES)
+        if unknown:
+            raise ValueError(f"InavTwin mavlink_rates: unknown iNav settings {sorted(unknown)}")
+        self.mavlink_rates = {**INAV_DEFAULT_RATES, **(mavlink_rates or {})}
+        self.honours_rate_requests = honours_requests
+        #: Sent rate of each message, Hz: the settings' until a request changes them (if it is honoured).
+        self.stream_rates_hz = {kind: inav_delivered_rate_hz(self.mavlink_rates[setting])
+                                for kind, setting in INAV_RATE_SETTINGS.items()}
+        if honours_requests:
+            self.stream_rates_hz["HEARTBEAT"] = 1.0  # newer builds: its own 1 Hz
 
     def t_s(self) -> float:
         """Seconds since the twin was made (its boot clock)."""
@@ -426,6 +451,8 @@ class InavTwin(PtyDevice):
             t_s = self.t_s()
             self._mav_timer.frame(t_s)
             self.rx_cycle(t_s)
+        elif not self.honours_rate_requests:
+            return
         elif kind == "REQUEST_DATA_STREAM":
             by_stream = {mavlink.MAV_DATA_STREAM_EXTRA1: "ATTITUDE", mavlink.MAV_DATA_STREAM_RC_CHANNELS: "RC_CHANNELS",
                          mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: "SYS_STATUS"}
@@ -463,12 +490,11 @@ class InavTwin(PtyDevice):
         return mav.sys_status_encode(0, 0, 0, 100, 16000, -1, -1, 0, 0, 0, 0, 0, 0)
 
     async def _stream_loop(self) -> None:
-        """HEARTBEAT at 1 Hz and each stream at its requested rate (100 Hz scheduler)."""
+        """Each stream (HEARTBEAT included) at its rate in `stream_rates_hz` (100 Hz scheduler)."""
         next_due: dict[str, float] = {}
         while True:
             now = process_clock.monotonic_s()
-            rates = {"HEARTBEAT": 1.0, **self.stream_rates_hz}
-            for name, rate_hz in rates.items():
+            for name, rate_hz in self.stream_rates_hz.items():
                 if rate_hz <= 0:
                     continue
                 due = next_due.get(name, now)
