@@ -10,6 +10,7 @@ from faithpilot.drivers import crsf_codec as crsf
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.crsf import CrsfReceiver
 from faithpilot.drivers.settings import ChannelSettings, CrsfSettings
+from faithpilot.queues import DROPS
 from faithpilot.sim.devices.crsf_twin import CrsfTwin
 
 from test_inav_twin_msp import wait_until
@@ -74,3 +75,25 @@ def test_over_a_pty_sticks_statistics_garbage_and_signal_loss():
     lost_after_s = asyncio.run(main())
     # Loss is declared after 100 ms of silence (+ one 6.7 ms frame interval and scheduling), never before.
     assert 0.09 < lost_after_s < 0.3
+
+
+def test_frames_with_a_channel_iNav_would_reject_are_dropped_and_counted():
+    """CRSF's 11 bits span 881..2159 µs; iNav accepts 885..2115 (drivers.channels.min_us / max_us). A frame with any
+    channel outside is neither passed on nor taken as a sign of life."""
+    got = []
+    rx = CrsfReceiver(CrsfSettings(lost_after_ms=100), ChannelSettings(), on_frame=lambda t, f: got.append(f))
+    centred = [992] * crsf.N_CHANNELS
+    rx.receive(crsf.encode_rc_channels(centred), 1_000)
+    before = DROPS["crsf.channel_out_of_range"]
+    # 881 and 2159 µs (the codec's ends), and 884 / 2116 µs, one µs outside the valid range.
+    for channel, ticks in ((0, 0), (6, crsf.MAX_TICKS), (15, 6), (2, 1977)):
+        bad = list(centred)
+        bad[channel] = ticks
+        rx.receive(crsf.encode_rc_channels(bad), 50_000)
+    assert len(got) == 1 and rx.latest_t_us == 1_000 and rx.out_of_range_frames == 4
+    assert DROPS["crsf.channel_out_of_range"] - before == 4
+    assert not rx.link_ok_at(101_000)  # the dropped frames did not keep the link alive
+    edges = list(centred)
+    edges[0], edges[1] = 7, 1976  # 885 and 2115 µs: the range's own ends pass
+    rx.receive(crsf.encode_rc_channels(edges), 120_000)
+    assert len(got) == 2 and (rx.latest.roll_us, rx.latest.pitch_us) == (885, 2115)

@@ -1,8 +1,13 @@
 """The pilot's CRSF receiver on a companion UART (MAVLink backend): latest sticks, link state, statistics.
 
-CRSF signals failsafe by silence, so the link is lost when no CRC-valid RC_CHANNELS_PACKED arrived for
-`lost_after_ms` (LINK_STATISTICS does not count: it keeps coming for seconds after the RF link died). Each RC frame
-is handed to `on_frame` in the same event-loop callback that read it, so a pass-through adds no scheduling delay.
+CRSF signals failsafe by silence, so the link is lost when no valid RC_CHANNELS_PACKED arrived for `lost_after_ms`
+(LINK_STATISTICS does not count: it keeps coming for seconds after the RF link died). Each RC frame is handed to
+`on_frame` in the same event-loop callback that read it, so a pass-through adds no scheduling delay.
+
+A CRC-valid frame is valid only if every channel lies in the range iNav accepts (`drivers.channels.min_us` ..
+`max_us`, iNav's rx_min_usec / rx_max_usec, 885..2115 µs by default; CRSF's 11 bits span 881..2159 µs). Any other
+frame is dropped and counted (`crsf.channel_out_of_range`): it is not passed through (faithpilot's wire encoding
+clamps, which would turn an invalid pulse iNav rejects into a valid extreme one), and it does not keep the link alive.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from faithpilot.drivers.crsf_codec import CrsfDecoder, LinkStatistics, RcChannel
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.serial_transport import SerialTransport
 from faithpilot.drivers.settings import ChannelSettings, CrsfSettings
+from faithpilot.queues import count_drop
 
 log = structlog.get_logger()
 
@@ -36,7 +42,9 @@ class CrsfReceiver:
         self.statistics: LinkStatistics | None = None
         self.statistics_t_us: int | None = None
         self.rc_frames = 0
+        self.out_of_range_frames = 0
         self._was_ok = False
+        self._out_of_range: tuple[int, ...] = ()  # channels (1-based) out of range in the last frame
 
     @property
     def link_ok(self) -> bool:
@@ -50,7 +58,10 @@ class CrsfReceiver:
         """Feed received bytes (transport-free, so tests and replays can drive it)."""
         for frame in self.decoder.feed(data):
             if isinstance(frame, RcChannels):
-                self.latest = from_wire(frame.us, self.channels)
+                us = frame.us
+                if not self._in_range(us):
+                    continue
+                self.latest = from_wire(us, self.channels)
                 self.latest_t_us = t_us
                 self.rc_frames += 1
                 if not self._was_ok:
@@ -61,6 +72,24 @@ class CrsfReceiver:
             elif isinstance(frame, LinkStatistics):
                 self.statistics = frame
                 self.statistics_t_us = t_us
+
+    def _in_range(self, us: tuple[int, ...]) -> bool:
+        """Every channel within min_us..max_us; otherwise the frame is counted as dropped, logged per new set."""
+        low, high = self.channels.min_us, self.channels.max_us
+        bad = tuple(i + 1 for i, v in enumerate(us) if not low <= v <= high)
+        if bad != self._out_of_range:
+            if bad:
+                log.warning("crsf_channel_out_of_range", receiver=self.name,
+                            channels_us={ch: us[ch - 1] for ch in bad}, valid_us=(low, high),
+                            action="frames dropped (not passed through, link not refreshed)",
+                            keys="drivers.channels.min_us / max_us (iNav's rx_min_usec / rx_max_usec)")
+            else:
+                log.info("crsf_channels_in_range", receiver=self.name)
+            self._out_of_range = bad
+        if bad:
+            self.out_of_range_frames += 1
+            count_drop(self.name, "channel_out_of_range")
+        return not bad
 
     def check_lost(self, now_us: int) -> bool:
         """True (and logged once) when the link just went from ok to lost."""
