@@ -9,7 +9,9 @@ Inputs it reads:
   run through the pipeline; it prints (and with --plot draws) the FOE, the flow and the collision decision of every
   batch. The camera intrinsics come from --calib, else the folder's calib.txt, else the config's [camera] section;
   --camera-from-imu overrides pipeline.derotation.camera_from_imu. With an ODA folder's mocap, each batch's FOE is
-  scored against the true course (faithpilot.sim.trajectory.foe_truth, undistorted pixels).
+  scored against the true course (faithpilot.sim.trajectory.foe_truth, undistorted pixels). The gyro bias is
+  estimated from the recording's still stretch when it has one (faithpilot.pipeline.gyro_bias, as the flight process
+  does while disarmed) and subtracted from every sample; without one the raw gyro is used. Either is printed.
 """
 
 from __future__ import annotations
@@ -115,6 +117,8 @@ class DatasetReplay:
     #: Per batch, where the FOE estimator put the course: "in view", the border it lies beyond ("left", "right",
     #: "up", "down"; FAITH clamps its point to the view, so its own verdict is kept, not the point's), or "none".
     foe_sides: list[str]
+    #: What the gyro-bias estimator made of the recording's IMU, and whether it was subtracted.
+    gyro_bias: str
 
 
 def foe_where(foe) -> str:
@@ -124,13 +128,19 @@ def foe_where(foe) -> str:
 
 
 def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig, mocap=None) -> DatasetReplay:
-    """Run the pipeline over fixed batch_ms slices of a recorded stream (as the flight process slices it)."""
+    """Run the pipeline over fixed batch_ms slices of a recorded stream (as the flight process slices it), with the
+    gyro bias of the recording's still stretch, if it has one, subtracted from every IMU sample."""
     from faithpilot.pipeline.batch import PipelineState, run_batch
+    from faithpilot.pipeline.gyro_bias import estimate_bias
 
     if events.dtype != EVENT_DTYPE or imu.dtype != IMU_DTYPE:
         raise ValueError("replay_dataset needs EVENT_DTYPE events and IMU_DTYPE samples")
     if events.size == 0:
         raise ValueError("the dataset holds no events")
+    estimator = estimate_bias(imu, config.pipeline.gyro_bias)
+    imu = estimator.correct(imu)
+    gyro_bias = estimator.describe() + (": subtracted from every sample" if estimator.estimated
+                                        else ": the raw gyro is used")
     batch_us = round(config.pipeline.batch_ms * 1000)
     t0 = int(events["t_us"][0])
     edges = np.arange(t0, int(events["t_us"][-1]) + batch_us, batch_us)
@@ -148,7 +158,7 @@ def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig
         for key, value in batch_summary(result).items():
             rows[i][key] = value
     if mocap is None:
-        return DatasetReplay(rows, None, None, sides)
+        return DatasetReplay(rows, None, None, sides, gyro_bias)
     from faithpilot.camera import CameraModel
     from faithpilot.sim.trajectory import course_error_deg, foe_truth
 
@@ -156,7 +166,7 @@ def replay_dataset(events: np.ndarray, imu: np.ndarray, config: FaithpilotConfig
     t_s = np.clip((rows["t_us"] - mocap.t0_us) * 1e-6, 0.0, mocap.duration_s)
     tx, ty, _ = foe_truth(mocap.states(t_s), camera)
     error = course_error_deg(rows["foe_x_px"], rows["foe_y_px"], tx, ty, camera)
-    return DatasetReplay(rows, np.column_stack([tx, ty]), error, sides)
+    return DatasetReplay(rows, np.column_stack([tx, ty]), error, sides, gyro_bias)
 
 
 # ----- CLI ---------------------------------------------------------------------------------------------------------
@@ -292,6 +302,7 @@ def _run_dataset(args, path: Path, config: FaithpilotConfig) -> int:
         print("skipped: " + ", ".join(f"{k} {v}" for k, v in skipped.items()))
     print(*notes, sep="\n")
     result = replay_dataset(events, imu, config, extras.get("mocap"))
+    print(result.gyro_bias)
     print_dataset(result, config, t0_us)
     if args.plot is not None:
         plot_dataset(result, config, t0_us, args.plot, f"faithpilot replay {path.name}")

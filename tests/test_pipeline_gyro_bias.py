@@ -339,3 +339,31 @@ def test_the_flight_process_estimates_while_disarmed_subtracts_and_holds_once_ar
     assert np.abs(gyro(imu[t_us < 200_000]).mean(axis=0) - BIAS).max() < 1e-3
     assert np.abs(gyro(imu[(t_us >= 400_000) & (t_us < 1_300_000)]).mean(axis=0)).max() < 1e-3
     assert gyro(imu[t_us >= 1_300_000]).mean(axis=0) == pytest.approx(np.full(3, 0.02), abs=1e-3)
+
+
+# ----- faithpilot replay on a dataset ------------------------------------------------------------------------------
+@pytest.mark.parametrize("still", [True, False])
+def test_replay_of_a_dataset_subtracts_the_bias_of_its_still_stretch_and_says_so(monkeypatch, still):
+    import faithpilot.pipeline.batch as batch
+    from faithpilot.config import FaithpilotConfig
+    from faithpilot.replay import replay_dataset
+    from faithpilot.types import make_events
+
+    imu = np.concatenate([noisy_imu(0, 1_200_000) if still else moving_imu(0, 1_200_000),
+                          moving_imu(1_200_000, 2_000_000)])
+    t = np.arange(0, 2_000_000, 1000)
+    events = make_events(t, (t // 10_000) % 240, np.arange(t.size) % 180, np.ones(t.size))
+    given = []
+    run_batch = batch.run_batch
+    monkeypatch.setattr(batch, "run_batch", lambda ev, samples, *a: given.append(samples) or run_batch(ev, samples, *a))
+    result = replay_dataset(events, imu, FaithpilotConfig())
+    seen = np.concatenate(given)
+    imu = imu[np.isin(imu["t_us"], seen["t_us"])]  # what the batches covered (not a sample at the first event's time)
+    assert np.array_equal(seen["t_us"], imu["t_us"]) and seen.size > 1900
+    if still:
+        assert result.gyro_bias.startswith("gyro bias +2.8") and result.gyro_bias.endswith("subtracted from every sample")
+        assert np.abs(gyro(seen[seen["t_us"] < 1_000_000]).mean(axis=0)).max() < 4e-4
+    else:
+        assert result.gyro_bias == ("gyro bias not yet estimated (no still window of 1000 ms; 1 judged moving): the "
+                                    "raw gyro is used")
+        assert np.array_equal(gyro(seen), gyro(imu))
