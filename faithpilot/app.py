@@ -3,8 +3,10 @@
 One asyncio loop; one TaskGroup owns every task: a task per device (camera, TFMini, iNav link, CRSF receiver), the
 pipeline consuming event batches (a LatestQueue: the oldest batch is dropped and counted), a fixed-rate control loop
 calling `FlightCore.tick` and writing its command, the status line and the stop watcher. The pipeline runs in a worker
-thread (numba releases the GIL) so the control loop ticks on time. The override is released on every way out:
-normal stop, SIGTERM, an exception, KeyboardInterrupt.
+thread (numba releases the GIL) so the control loop ticks on time. It is loaded before any of those tasks starts:
+importing it and loading its kernels, even in a worker thread, starves the loop of the interpreter lock for 0.1-0.4 s
+at a time (measured; tests/test_mavlink_start.py), and with MAVLink that loop carries the pilot's pass-through. The
+override is released on every way out: normal stop, SIGTERM, an exception, KeyboardInterrupt.
 
 Devices come from `build_devices(config)`; tests, benchmarks and the simulator pass their own `Devices` (twins, the
 fake USB backend) and may pass a clock, a pipeline function and a stop event.
@@ -290,12 +292,9 @@ class FlightProcess:
         self.stats.count("ranges")
 
     # ----- tasks ------------------------------------------------------------------------------------------------
-    async def _pipeline_task(self) -> None:
+    async def _pipeline_task(self, pipeline: Callable[[np.ndarray, np.ndarray], Any]) -> None:
         loop = asyncio.get_running_loop()
-        pipeline = self.pipeline
         with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pipeline") as executor:
-            if pipeline is None:  # built in the worker: importing and loading numba kernels takes a while
-                pipeline = await loop.run_in_executor(executor, make_pipeline, self.config)
             stream = 0
             while True:
                 batch = await self.batches.get()
@@ -433,10 +432,12 @@ class FlightProcess:
         d = self.devices
         code = EXIT_ERROR
         try:
+            # Loaded while no device task runs yet (see the module docstring); the loop still serves the signals.
+            pipeline = self.pipeline or await loop.run_in_executor(None, make_pipeline, self.config)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._stop_watcher(stop))
                 tg.create_task(self._control_task())
-                tg.create_task(self._pipeline_task())
+                tg.create_task(self._pipeline_task(pipeline))
                 tg.create_task(self._status_task())
                 tg.create_task(self._device("camera", d.camera.run(self._on_camera)))
                 tg.create_task(self._device("rangefinder", d.rangefinder.run(self._on_range)))
