@@ -117,3 +117,61 @@ def test_world_telemetry_and_lidar_conventions(roll_deg, pitch_deg):
     assert tel.override_mode_active is True and world.telemetry(1, "mavlink").override_mode_active is None
     expected = 1.2 / (math.cos(v.roll) * math.cos(v.pitch))
     assert world.range_m() == pytest.approx(expected)
+
+
+def _batches(rows):
+    from faithpilot.recording import BATCH_DTYPE
+
+    b = np.zeros(len(rows), dtype=BATCH_DTYPE)
+    for i, (t_us, ttc_s, collision) in enumerate(rows):
+        b[i]["t_us"], b[i]["ttc_s"], b[i]["collision"] = t_us, ttc_s, collision
+        b[i]["foe_x_px"], b[i]["foe_y_px"] = 120.0, 90.0
+    return b
+
+
+def test_undecided_batches_are_grouped_by_the_check_that_did_not_pass():
+    from types import SimpleNamespace
+
+    from faithpilot.sim.closed_loop import undecided_lines
+
+    batches = _batches([(10, 1.0, False), (20, 1.2, False), (30, 3.0, False), (40, 0.9, False), (50, 0.8, True),
+                        (60, 0.1, False)])
+    transitions = [{"t_us": 5, "target": "CRUISE"}, {"t_us": 55, "target": "AVOID"}]
+    reasons = {0: "FOE (30, 90) px outside the widened box x 85..145 px", 1: "FOE (31, 90) px outside the widened box x 85..146 px",
+               2: "TTC high", 3: "1 consecutive hit(s), 2 needed: FOE inside", 4: "collision", 5: "rolling"}
+    lines = undecided_lines(SimpleNamespace(batches=batches, transitions=transitions, reasons=reasons), 2.5)
+    assert lines == [
+        "TTC under 2.5 s in CRUISE without a decision: 3 batches, why:",  # not the one decided, nor AVOID's
+        "    2 x  FOE (31, 90) px outside the widened box x 85..146 px",
+        "    1 x  1 consecutive hit(s), 2 needed: FOE inside",
+    ]
+
+
+def test_the_flight_figure_labels_every_axis_and_names_every_line(tmp_path, monkeypatch):
+    import faithpilot.sim.plot as plot
+
+    figures = []
+    monkeypatch.setattr(plot.plt, "close", figures.append)
+    states = np.zeros(3, dtype=_hover_states().dtype)
+    states["t_us"] = [0, 1_000_000, 2_000_000]
+    states["x_m"] = [-4.0, -2.0, 0.0]
+    pole = type("Pole", (), {"x_m": 1.0, "y_m": 0.0, "radius_m": 0.25})()
+    transitions = [{"t_us": 100_000, "target": "CRUISE"}, {"t_us": 1_000_000, "target": "AVOID"},
+                   {"t_us": 1_500_000, "target": "RECOVER"}]
+    plot.plot_flight(tmp_path / "f.png", states=states, poles=[pole], batches=_batches([(500_000, 1.0, False)]),
+                     transitions=transitions, initial_mode="MANUAL", ttc_threshold_s=2.5, image_width_px=240,
+                     title="t", walls=load_scene("arena_one_pole").wall_segments_xy())
+    assert (tmp_path / "f.png").stat().st_size > 0
+    axes = figures[0].axes
+    assert all(ax.get_xlabel() for ax in axes)
+    labels = [label for ax in axes for label in ax.get_legend_handles_labels()[1]]
+    assert {"pole", "arena walls", "image centre x (120 px)"} <= set(labels)
+    assert sum(label.startswith("AVOID / RECOVER: ") for label in labels) == 2  # the FOE and the TTC panels
+    assert any(label.startswith("under the threshold, not decided") for label in labels)
+
+
+def test_the_arena_walls_seen_from_above():
+    walls = load_scene("arena_one_pole").wall_segments_xy()
+    assert sorted(walls) == sorted([((-5.0, -5.0), (5.0, -5.0)), ((-5.0, 5.0), (5.0, 5.0)),
+                                    ((-5.0, -5.0), (-5.0, 5.0)), ((5.0, -5.0), (5.0, 5.0))])
+    assert Scene("empty").wall_segments_xy() == []

@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import math
+import re
 import sys
 import threading
 import time
@@ -204,6 +205,8 @@ class FlightResult:
     recorder: Recorder | None = field(default=None, repr=False)
     #: Only for a flight of the real flight process (fly_realtime).
     realtime: "RealtimeStats | None" = None
+    #: The decision's reason of each batch by its index in `batches` (virtual time only).
+    reasons: dict[int, str] = field(default_factory=dict)
 
     def save_recording(self, path: str | Path) -> Path:
         """The replayable recording (the flight was flown with keep_inputs=True)."""
@@ -277,6 +280,7 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
     end_us = t0_us + round(scenario.max_duration_s * 1e6)
     half_width_m = 0.5 * scenario.vehicle_width_m
     end_reason = f"max_duration_s = {scenario.max_duration_s} elapsed"
+    reasons: dict[int, str] = {}
 
     while queue:
         t_us, kind, _, payload = heapq.heappop(queue)
@@ -311,6 +315,7 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
         elif kind == _DECISION:
             index, result = payload
             core.observe_batch(t_us, index, result)
+            reasons[index] = result.decision.reason
         elif kind == _TICK:
             # As the app's control task: the newest telemetry and pilot frame are handed over at the tick.
             if latest_telemetry is not None and latest_telemetry is not seen_telemetry:
@@ -328,10 +333,11 @@ def fly_virtual(scenario: Scenario, config: FaithpilotConfig, keep_inputs: bool 
 
     states = world.all_states()
     return _flight_result(scenario, states, transition_dicts(core.history), recorder.batch_log(),
-                          (int(states["t_us"][-1]) - t0_us) * 1e-6, wall0, end_reason, recorder)
+                          (int(states["t_us"][-1]) - t0_us) * 1e-6, wall0, end_reason, recorder, reasons=reasons)
 
 
-def _flight_result(scenario, states, transitions, batches, flight_s, wall0, end_reason, recorder, realtime=None):
+def _flight_result(scenario, states, transitions, batches, flight_s, wall0, end_reason, recorder, realtime=None,
+                   reasons=None):
     """Score a flight (both drivers of the closed loop): did it avoid, how close did it come, the verdict."""
     avoid_started = any(tr["target"] == "AVOID" for tr in transitions)
     min_distance_m = float(pole_clearance_m(states, scenario.poles).min())
@@ -348,6 +354,7 @@ def _flight_result(scenario, states, transitions, batches, flight_s, wall0, end_
         end_reason=end_reason,
         recorder=recorder,
         realtime=realtime,
+        reasons=reasons or {},
     )
 
 
@@ -580,8 +587,30 @@ def write_plot(result: FlightResult, config: FaithpilotConfig, path: Path) -> Pa
     return plot_flight(
         path, states=result.states, poles=sc.poles, batches=result.batches, transitions=result.transitions,
         initial_mode="MANUAL", ttc_threshold_s=config.pipeline.decision.ttc_threshold_s,
-        image_width_px=config.camera.width_px, title=title,
+        image_width_px=config.camera.width_px, title=title, walls=load_scene(sc.scene).wall_segments_xy(),
     )
+
+
+def undecided_lines(result: FlightResult, ttc_threshold_s: float) -> list[str]:
+    """Batches flown in CRUISE whose priority TTC was under the threshold without a collision decided, grouped by the
+    decision's reason with its numbers blanked (the check that did not pass), most frequent first."""
+    b = result.batches
+    cruise = np.zeros(b.size, bool)
+    times = [tr["t_us"] for tr in result.transitions] + [np.iinfo(np.int64).max]
+    for tr, t_end in zip(result.transitions, times[1:]):
+        if tr["target"] == "CRUISE":
+            cruise |= (b["t_us"] >= tr["t_us"]) & (b["t_us"] < t_end)
+    undecided = np.flatnonzero(cruise & ~b["collision"].astype(bool) & (b["ttc_s"] < ttc_threshold_s))
+    if not undecided.size or not result.reasons:
+        return []
+    groups: dict[str, list[str]] = {}
+    for i in undecided:
+        reason = result.reasons.get(int(i), "")
+        groups.setdefault(re.sub(r"[-+]?\d+(\.\d+)?", "#", reason), []).append(reason)
+    lines = [f"TTC under {ttc_threshold_s:g} s in CRUISE without a decision: {undecided.size} batches, why:"]
+    for same in sorted(groups.values(), key=len, reverse=True)[:4]:
+        lines.append(f"  {len(same):3d} x  {same[-1]}")
+    return lines
 
 
 def summary_lines(result: FlightResult) -> list[str]:
@@ -683,7 +712,7 @@ def run(args) -> int:
         result = fly_realtime(scenario, config, args.speed, args.duration_s, keep_inputs=bool(args.record))
     else:
         result = fly_virtual(scenario, config, keep_inputs=bool(args.record))
-    for line in summary_lines(result):
+    for line in summary_lines(result) + undecided_lines(result, config.pipeline.decision.ttc_threshold_s):
         print(line)
     if not args.no_plot:
         print(f"plot: {write_plot(result, config, out / 'flight.png')}")

@@ -36,9 +36,10 @@ def plot_flight(
     ttc_threshold_s: float,
     image_width_px: int,
     title: str,
+    walls: Sequence[tuple[tuple[float, float], tuple[float, float]]] = (),
 ) -> Path:
     """Write the flight figure. `states` VEHICLE_STATE_DTYPE, `batches` BATCH_LOG_DTYPE, `transitions` dicts with
-    t_us / target keys, poles with x_m, y_m, radius_m."""
+    t_us / target keys, poles with x_m, y_m, radius_m, walls as top-view segments (Scene.wall_segments_xy)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig = plt.figure(figsize=(11, 7))
@@ -56,8 +57,10 @@ def plot_flight(
         if tr["target"] == "AVOID":
             i = min(int(np.searchsorted(states["t_us"], tr["t_us"])), states.size - 1)
             top.plot(states["x_m"][i], states["y_m"][i], "v", color="tab:red", ms=9, label="avoid starts")
-    for pole in poles:
-        top.add_patch(plt.Circle((pole.x_m, pole.y_m), pole.radius_m, color="0.3"))
+    for i, pole in enumerate(poles):
+        top.add_patch(plt.Circle((pole.x_m, pole.y_m), pole.radius_m, color="0.3", label="pole" if i == 0 else None))
+    for i, ((x0, y0), (x1, y1)) in enumerate(walls):
+        top.plot([x0, x1], [y0, y1], color="tab:brown", lw=2.5, label="arena walls" if i == 0 else None)
     top.set_aspect("equal")
     top.set_xlabel("world x (m)")
     top.set_ylabel("world y (m)")
@@ -70,25 +73,40 @@ def plot_flight(
     ax_mode.step(times_s, levels, where="post", color="k")
     ax_mode.set_yticks(range(len(MODE_ORDER)), MODE_ORDER)
     ax_mode.set_title(title, fontsize=10)
+    ax_mode.set_xlabel("time (s)")
     ax_mode.grid(alpha=0.3)
+
+    # While the vehicle rolls away and levels again its course leaves the view: FAITH's FOE is unbounded (a recorded
+    # default flight: side "left" in every AVOID batch after 2.1 s), pinned to the image border or the middle row
+    # (y 0 / 90), and TTCs measured from it come out near 0 s. The flight core uses no decision then.
+    rolling = [(t, t_next) for t, t_next, m in zip(times_s, times_s[1:], modes) if m in ("AVOID", "RECOVER")]
+    span_labels = {ax_foe: "AVOID / RECOVER: course out of view, FOE unbounded:\npinned to the border / middle row "
+                           "(not used)", ax_ttc: "AVOID / RECOVER: TTC from an unbounded FOE\n(near 0 s, not used)"}
+    for ax, label in span_labels.items():
+        for i, (t, t_next) in enumerate(rolling):
+            ax.axvspan(t, t_next, color="tab:orange", alpha=0.12, lw=0, label=label if i == 0 else None)
 
     bt_s = (batches["t_us"].astype(np.float64) - t0_us) * 1e-6
     ax_foe.plot(bt_s, batches["foe_x_px"], ".", ms=3, label="FOE x")
     ax_foe.plot(bt_s, batches["foe_y_px"], ".", ms=3, label="FOE y")
-    ax_foe.axhline(image_width_px / 2, color="0.6", lw=0.8, ls="--")
+    ax_foe.axhline(image_width_px / 2, color="0.6", lw=0.8, ls="--", label=f"image centre x ({image_width_px / 2:g} px)")
     ax_foe.set_ylabel("FOE (undistorted px)")
-    ax_foe.legend(loc="best", fontsize=8)
+    ax_foe.set_xlabel("time (s)")
+    ax_foe.legend(loc="best", fontsize=7)
     ax_foe.grid(alpha=0.3)
 
     ax_ttc.plot(bt_s, batches["ttc_s"], ".", ms=3, color="tab:purple", label="priority obstacle TTC")
     hits = batches["collision"].astype(bool)
     ax_ttc.plot(bt_s[hits], batches["ttc_s"][hits], "x", color="tab:red", label="collision decided")
+    undecided = ~hits & (batches["ttc_s"] < ttc_threshold_s)
+    ax_ttc.plot(bt_s[undecided], batches["ttc_s"][undecided], "o", mfc="none", ms=5, color="tab:gray",
+                label="under the threshold, not decided\n(the check that failed: `faithpilot sim` output)")
     ax_ttc.axhline(ttc_threshold_s, color="tab:red", lw=0.8, ls="--", label="threshold")
     ax_ttc.set_ylabel("TTC (s)")
     ax_ttc.set_xlabel("time (s)")
     finite = batches["ttc_s"][np.isfinite(batches["ttc_s"])]
     ax_ttc.set_ylim(0.0, max(2.0 * ttc_threshold_s, float(np.percentile(finite, 90)) if finite.size else 0.0))
-    ax_ttc.legend(loc="best", fontsize=8)
+    ax_ttc.legend(loc="best", fontsize=7)
     ax_ttc.grid(alpha=0.3)
 
     fig.tight_layout()

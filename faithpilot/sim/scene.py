@@ -154,6 +154,18 @@ class Scene:
                 nearest_m = along_m
         return nearest_m
 
+    def wall_segments_xy(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """The walls seen from above: each upright plane's horizontal edge as ((x0, y0), (x1, y1)), m."""
+        segments = []
+        for plane in self.planes:
+            u, v = np.asarray(plane.u_axis), np.asarray(plane.v_axis)
+            if abs(np.cross(u, v)[2]) > 0.5:
+                continue  # the floor or a ceiling
+            along, size = (u, plane.size_u_m) if abs(u[2]) < abs(v[2]) else (v, plane.size_v_m)
+            x0, y0 = float(plane.origin_m[0]), float(plane.origin_m[1])
+            segments.append(((x0, y0), (x0 + size * float(along[0]), y0 + size * float(along[1]))))
+        return segments
+
     def with_cylinders(self, cylinders) -> "Scene":
         """The same arena with other poles (the closed loop and the ODA replay place their own)."""
         return dataclasses.replace(self, cylinders=tuple(cylinders))
