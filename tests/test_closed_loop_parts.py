@@ -167,7 +167,7 @@ def test_the_flight_figure_labels_every_axis_and_names_every_line(tmp_path, monk
     labels = [label for ax in axes for label in ax.get_legend_handles_labels()[1]]
     assert {"pole", "arena walls", "image centre x (120 px)"} <= set(labels)
     assert sum(label.startswith("AVOID / RECOVER: ") for label in labels) == 2  # the FOE and the TTC panels
-    assert any(label.startswith("under the threshold, not decided") for label in labels)
+    assert any(label.startswith("in CRUISE under the threshold, not decided") for label in labels)
 
 
 def test_the_arena_walls_seen_from_above():

@@ -42,7 +42,7 @@ def plot_flight(
     t_us / target keys, poles with x_m, y_m, radius_m, walls as top-view segments (Scene.wall_segments_xy)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(11, 7))
+    fig = plt.figure(figsize=(13, 7))
     grid = fig.add_gridspec(3, 2, width_ratios=(1.0, 1.3))
     top = fig.add_subplot(grid[:, 0])
     ax_mode = fig.add_subplot(grid[0, 1])
@@ -92,24 +92,28 @@ def plot_flight(
     ax_foe.axhline(image_width_px / 2, color="0.6", lw=0.8, ls="--", label=f"image centre x ({image_width_px / 2:g} px)")
     ax_foe.set_ylabel("FOE (undistorted px)")
     ax_foe.set_xlabel("time (s)")
-    ax_foe.legend(loc="best", fontsize=7)
+    ax_foe.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax_foe.grid(alpha=0.3)
 
     ax_ttc.plot(bt_s, batches["ttc_s"], ".", ms=3, color="tab:purple", label="priority obstacle TTC")
     hits = batches["collision"].astype(bool)
     ax_ttc.plot(bt_s[hits], batches["ttc_s"][hits], "x", color="tab:red", label="collision decided")
-    undecided = ~hits & (batches["ttc_s"] < ttc_threshold_s)
+    # Only in CRUISE does a batch under the threshold without a decision matter (elsewhere none is acted on).
+    in_cruise = np.zeros(bt_s.size, bool)
+    for t, t_next, m in zip(times_s, times_s[1:], modes):
+        in_cruise |= (m == "CRUISE") & (bt_s >= t) & (bt_s < t_next)
+    undecided = in_cruise & ~hits & (batches["ttc_s"] < ttc_threshold_s)
     ax_ttc.plot(bt_s[undecided], batches["ttc_s"][undecided], "o", mfc="none", ms=5, color="tab:gray",
-                label="under the threshold, not decided\n(the check that failed: `faithpilot sim` output)")
+                label="in CRUISE under the threshold, not decided\n(the check that failed: `faithpilot sim` output)")
     ax_ttc.axhline(ttc_threshold_s, color="tab:red", lw=0.8, ls="--", label="threshold")
     ax_ttc.set_ylabel("TTC (s)")
     ax_ttc.set_xlabel("time (s)")
     finite = batches["ttc_s"][np.isfinite(batches["ttc_s"])]
     ax_ttc.set_ylim(0.0, max(2.0 * ttc_threshold_s, float(np.percentile(finite, 90)) if finite.size else 0.0))
-    ax_ttc.legend(loc="best", fontsize=7)
+    ax_ttc.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax_ttc.grid(alpha=0.3)
 
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legends stand right of their panels
     plt.close(fig)
     return path
