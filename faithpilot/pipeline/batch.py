@@ -28,6 +28,7 @@ from faithpilot.pipeline.foe import FoeResult, FoeTracker, HalfplaneMemory, esti
 from faithpilot.pipeline.noise import NoiseState, filter_noise
 from faithpilot.pipeline.obstacles import detect_obstacles, fit_priority_expansion, join_silhouettes
 from faithpilot.pipeline.ttc import time_to_contact
+from faithpilot.queues import count_drop
 
 log = structlog.get_logger()
 
@@ -131,6 +132,8 @@ class BatchResult:
     decision: Decision
     #: Seconds per stage (STAGES) and "total".
     stage_times_s: dict[str, float]
+    #: Of events_in, not processed (load shedding: pipeline.max_events_per_batch).
+    events_shed: int = 0
 
 
 class _StageClock:
@@ -148,6 +151,15 @@ class _StageClock:
         return self.times
 
 
+def shed_events(events: np.ndarray, max_events: int) -> np.ndarray:
+    """Load shedding: a batch of more than max_events keeps exactly max_events, an even stride through it (in time
+    order, deterministic); the others are counted as pipeline.events_shed."""
+    if events.size <= max_events:
+        return events
+    count_drop("pipeline", "events_shed", events.size - max_events)
+    return events[np.arange(max_events) * events.size // max_events]
+
+
 def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config: FaithpilotConfig) -> BatchResult:
     """EVENT_DTYPE events of one batch and the IMU_DTYPE samples around it -> every stage's result."""
     cfg = config.pipeline
@@ -159,6 +171,8 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
     tolerance_us = round(cfg.timestamp_reset_ms * 1000)
     if state.clock_restarted(events, tolerance_us):
         state.reset(config, f"event time jumped back from {state.last_event_us} to {int(events['t_us'][0])} µs")
+    received = int(events.size)
+    events = shed_events(events, cfg.max_events_per_batch)
 
     kept = filter_noise(events, state.noise, cfg.noise)
     clock.lap("noise")
@@ -193,7 +207,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
         log.info("pipeline.collision" if decision.collision else "pipeline.clear", roll=decision.roll_direction,
                  reason=decision.reason)
     return BatchResult(
-        events_in=int(events.size),
+        events_in=received,
         events_kept=int(kept.size),
         flow=flow,
         flow_derotated=flow_derotated,
@@ -204,4 +218,5 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, config:
         obstacles=obstacles,
         decision=decision,
         stage_times_s=clock.finish(),
+        events_shed=received - int(events.size),
     )

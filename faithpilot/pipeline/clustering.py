@@ -263,6 +263,8 @@ def _candidates(flow: np.ndarray, ttc_s: np.ndarray, magnitude_outlier_std: floa
 def features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
     """(n, 3) float64 points that DBSCAN sees, for the given (already filtered) vectors."""
     ttc = ttc_s.astype(np.float64)
+    if ttc.size == 0:
+        return np.empty((0, 3))
     std = ttc.std()
     z = (ttc - ttc.mean()) / std if std > 0.0 else np.zeros_like(ttc)
     return np.column_stack(
@@ -280,6 +282,15 @@ def _validate(flow: np.ndarray, ttc_s: np.ndarray, width_px: float, height_px: f
         raise ValueError(f"cluster: image size must be positive, got {width_px} x {height_px} px")
 
 
+def candidate_features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float,
+                       height_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the vectors that may join a cluster and their (n, 3) DBSCAN features."""
+    ttc_s = np.asarray(ttc_s, dtype=np.float64)
+    _validate(flow, ttc_s, width_px, height_px)
+    idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std)
+    return idx, features(flow[idx], ttc_s[idx], settings, width_px, height_px)
+
+
 def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
     """int64 cluster label per flow vector, 0..K-1, or -1 (noise, excluded TTC, magnitude outlier).
 
@@ -287,13 +298,10 @@ def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, w
     bounded, with min_samples scaled by the sampled fraction; every other candidate takes the label of a sampled core
     point within eps, as a border point would (NOISE if there is none), and is counted as clustering.vectors_shed.
     """
-    ttc_s = np.asarray(ttc_s, dtype=np.float64)
-    _validate(flow, ttc_s, width_px, height_px)
+    idx, points = candidate_features(flow, ttc_s, settings, width_px, height_px)
     labels = np.full(flow.shape[0], NOISE, dtype=np.int64)
-    idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std)
     if idx.size < settings.min_samples:
         return labels
-    points = features(flow[idx], ttc_s[idx], settings, width_px, height_px)
     stride = -(-idx.size // settings.max_points)  # ceil: the sample has at most max_points
     sample = points[::stride]
     # A 1-in-stride sample has 1/stride of the points in each eps-ball: scale min_samples to keep the density cut.

@@ -266,6 +266,9 @@ class DecisionSettings(Section):
 class PipelineSettings(Section):
     #: Time slice of events per batch, ms.
     batch_ms: float = Field(20.0, ge=10.0, le=50.0)
+    #: Load shedding, events per batch: a batch of more keeps an even stride of exactly this many
+    #: (pipeline.batch.shed_events, counted as pipeline.events_shed), so that its cost is bounded whatever the rate.
+    max_events_per_batch: int = Field(40_000, ge=1_000, le=10_000_000)
     #: An event this much older than the newest one seen means the camera's clock restarted (a replug), ms.
     timestamp_reset_ms: float = Field(50.0, ge=1.0, le=10_000.0)
     noise: NoiseSettings = NoiseSettings()

@@ -19,6 +19,7 @@ from faithpilot.pipeline.foe.intersections import intersections
 from faithpilot.pipeline.foe.kalman import FoeTracker
 from faithpilot.pipeline.foe.nesw import nesw
 from faithpilot.pipeline.settings import FoeSettings
+from faithpilot.queues import count_drop
 
 __all__ = ["FoeResult", "FoeTracker", "HalfplaneMemory", "METHODS", "estimate", "estimate_flow", "estimate_vectors"]
 
@@ -111,14 +112,15 @@ def estimate(x, y, u, v, method: str = "faith", seed: int | None = None, width_p
 
 def estimate_flow(flow: np.ndarray, settings: FoeSettings, rng_seed: int | None, width_px: float = 240,
                   height_px: float = 180, memory: HalfplaneMemory | None = None) -> FoeResult:
-    """FOE of a FLOW_DTYPE batch: a random subset of settings.max_vectors (seeded) when larger, then the method
-    of settings.method with its fallback. rng_seed None uses settings.seed."""
+    """FOE of a FLOW_DTYPE batch: a random subset of settings.max_vectors (seeded) when larger (the rest counted as
+    foe.vectors_shed), then the method of settings.method with its fallback. rng_seed None uses settings.seed."""
     missing = [name for name in ("t_us", "x", "y", "u", "v") if flow.dtype.names is None or name not in flow.dtype.names]
     if missing:
         raise ValueError(f"estimate_flow needs a FLOW_DTYPE array; fields {missing} are missing from {flow.dtype}")
     seed = settings.seed if rng_seed is None else rng_seed
     vec = clean_vectors(flow["x"], flow["y"], flow["u"], flow["v"])
     if vec.n > settings.max_vectors:
+        count_drop("foe", "vectors_shed", vec.n - settings.max_vectors)
         pick = np.sort(np.random.default_rng(seed).choice(vec.n, settings.max_vectors, replace=False))
         vec = vec.subset(pick)
     t_us = int(flow["t_us"].max()) if flow.size else None
