@@ -1,10 +1,13 @@
 """faithpilot.pipeline.gyro_bias: the bias estimated while disarmed and still, against a known truth; held while
 armed; subtracted before derotation; on the real DAVIS240C recordings (read from ../shared only)."""
 
+import logging
 import math
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
+import structlog
 from structlog.testing import capture_logs
 
 from edges import imu_samples_for_rotation, rotating_camera
@@ -28,6 +31,19 @@ ACCEL = ("ax_mps2", "ay_mps2", "az_mps2")
 BIAS = np.array([0.05, -0.08, 0.02])  # rad/s: 2.9, -4.6, 1.1 °/s, the size of the real DAVIS240C's
 NOISE_RADPS = 0.003
 SETTINGS = GyroBiasSettings()
+
+
+@contextmanager
+def captured_logs():
+    """capture_logs at every level: an earlier test may have left structlog filtering out info (replay's CLI
+    configures it at warning)."""
+    saved = structlog.get_config()
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.DEBUG))
+    try:
+        with capture_logs() as logs:
+            yield logs
+    finally:
+        structlog.configure(**saved)
 
 
 def gyro(imu):
@@ -106,7 +122,7 @@ def test_frozen_while_armed_and_refined_while_disarmed():
     first = est.bias_radps.copy()
     assert np.abs(first - BIAS).max() < 6e-4
     drifted = BIAS + 0.01
-    with capture_logs() as logs:
+    with captured_logs() as logs:
         est.set_armed(True)
     assert [e["event"] for e in logs] == ["gyro_bias_held"]
     # Still, but armed (on the ground with the motors spinning up): nothing changes, however long.
@@ -139,12 +155,12 @@ def test_arming_without_having_been_still_warns():
     est.update(moving_imu(0, 3_000_000))
     assert not est.estimated and est.moving_windows == 2
     assert est.describe() == "gyro bias not yet estimated (no still window of 1000 ms; 2 judged moving)"
-    with capture_logs() as logs:
+    with captured_logs() as logs:
         est.set_armed(True)
     assert logs[0]["event"] == "gyro_bias_not_estimated" and logs[0]["log_level"] == "warning"
     assert np.array_equal(est.correct(moving_imu(0, 10))["gx_radps"], moving_imu(0, 10)["gx_radps"])
     # A process started in the air (the first telemetry says armed) warns as well.
-    with capture_logs() as logs:
+    with captured_logs() as logs:
         GyroBiasEstimator(SETTINGS).set_armed(True)
     assert logs[0]["event"] == "gyro_bias_not_estimated"
 
@@ -307,38 +323,38 @@ def test_the_flight_process_estimates_while_disarmed_subtracts_and_holds_once_ar
     from test_app_fakes import FakeFc, FakeRange
 
     config = FaithpilotConfig.model_validate({"logging": {"status_period_s": 0.25},
-                                              "pipeline": {"gyro_bias": {"window_ms": 300.0}}})
+                                              "pipeline": {"gyro_bias": {"window_ms": 500.0}}})
     fc = FakeFc()
     fc.armed = False
     pipeline = ImuRecordingPipeline()
-    devices = Devices(StillCamera(drift_from_us=1_300_000), FakeRange(), fc, pipeline=pipeline)
+    devices = Devices(StillCamera(drift_from_us=1_700_000), FakeRange(), fc, pipeline=pipeline)
     process = FlightProcess(config, devices, notifier=Notifier({}))
 
     async def main():
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        loop.call_later(1.0, fc.set, True)  # armed at 1 s; the camera's bias drifts from 1.3 s of its clock on
-        loop.call_later(1.8, stop.set)
+        loop.call_later(1.4, fc.set, True)  # armed at 1.4 s; the camera's bias drifts from 1.7 s of its clock on
+        loop.call_later(2.2, stop.set)
         return await process.run(stop)
 
-    with capture_logs() as logs:
+    with captured_logs() as logs:
         assert asyncio.run(main()) == EXIT_OK
     status = [e["gyro_bias"] for e in logs if e["event"] == "status"]
-    # The first status line comes before 0.3 s of the camera's clock: no window can have closed yet.
+    # The first status line comes at 0.25 s, before 0.5 s of the camera's clock: no window can have closed yet.
     assert status[0].startswith("gyro bias not yet estimated") and "held while armed" in status[-1]
     assert [e["event"] for e in logs if e["event"].startswith("gyro_bias")] == ["gyro_bias_estimated",
                                                                                 "gyro_bias_held"]
     est = process.gyro_bias
-    assert est.armed and 2 <= est.still_windows <= 4 and np.abs(est.bias_radps - BIAS).max() < 1e-3
+    assert est.armed and 2 <= est.still_windows <= 3 and np.abs(est.bias_radps - BIAS).max() < 1e-3
     # What the pipeline was given: the raw gyro until the first window closed (the camera's read that closed it at
-    # 0.3 s is corrected whole), then the gyro less the bias; the drift after arming is not absorbed into the held
+    # 0.5 s is corrected whole), then the gyro less the bias; the drift after arming is not absorbed into the held
     # estimate, so it reaches derotation whole.
     imu = np.concatenate(pipeline.imu)
     imu = imu[np.unique(imu["t_us"], return_index=True)[1]]  # batches overlap by the derotation window
     t_us = imu["t_us"]
     assert np.abs(gyro(imu[t_us < 200_000]).mean(axis=0) - BIAS).max() < 1e-3
-    assert np.abs(gyro(imu[(t_us >= 400_000) & (t_us < 1_300_000)]).mean(axis=0)).max() < 1e-3
-    assert gyro(imu[t_us >= 1_300_000]).mean(axis=0) == pytest.approx(np.full(3, 0.02), abs=1e-3)
+    assert np.abs(gyro(imu[(t_us >= 600_000) & (t_us < 1_700_000)]).mean(axis=0)).max() < 1e-3
+    assert gyro(imu[t_us >= 1_700_000]).mean(axis=0) == pytest.approx(np.full(3, 0.02), abs=1e-3)
 
 
 # ----- faithpilot replay on a dataset ------------------------------------------------------------------------------
