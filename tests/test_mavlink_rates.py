@@ -10,6 +10,7 @@ import pytest
 from structlog.testing import capture_logs
 
 from faithpilot.bench.latency import TwinRig, fly_rig
+from faithpilot.control.commands import Release
 from faithpilot.control.state_machine import Mode
 from faithpilot.drivers.fc_link import Telemetry
 from faithpilot.drivers.inav_mavlink import MavlinkLink, StreamRates, rates_advice, suggested_setting
@@ -20,6 +21,7 @@ from faithpilot.sim.devices.inav_twin import InavTwin
 
 from test_app_e2e import CONFIG, edge_stream
 from test_app_fakes import ScriptedPipeline
+from test_control_core import Flight, mavlink_config
 from test_inav_twin_msp import running, wait_until
 
 MAVLINK = CONFIG.model_copy(update={"drivers": CONFIG.drivers.model_copy(update={
@@ -101,10 +103,23 @@ def test_faithpilot_refuses_to_take_over_on_slow_telemetry_and_says_why():
     assert process.core.mode is Mode.MANUAL and process.core.history == []
     overrides = [c.message for c in rig.inav.commands if c.name == "RC_CHANNELS_OVERRIDE"]
     assert overrides and all(m.chan2_raw == 1500 for m in overrides)  # only the pilot's frames (cruise pitch: 1600)
-    refusals = [e["reason"] for e in logs if e["event"] == "engage_refused"]
-    assert any("mavlink_extra1_rate = 20" in r for r in refusals), refusals
+    # Says why: the link with the measured rates (the core's refusal line: the test below).
     short = [e for e in logs if e["event"] == "mavlink_telemetry_rates_short"]
-    assert short and short[0]["measured_hz"]["ATTITUDE"] < 3.0
+    assert short and short[0]["measured_hz"]["ATTITUDE"] < 3.0 and "mavlink_extra1_rate = 20" in short[0]["fix"]
+
+
+def test_the_core_refuses_while_the_telemetry_is_unfit_and_says_why_once():
+    flight = Flight(config=mavlink_config())
+    flight.silent = {"telemetry"}
+    reason = rates_advice({"ATTITUDE": 10.0})
+    with capture_logs() as logs:
+        for unfit in (reason, reason, reason, ""):
+            flight.core.observe_telemetry(Telemetry(flight.t_us, True, None, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, None,
+                                                    unfit_reason=unfit))
+            flight.tick()
+    assert [mode for _, mode, _ in flight.commands] == [Mode.MANUAL] * 3 + [Mode.CRUISE]
+    assert all(isinstance(command, Release) for _, _, command in flight.commands[:3])
+    assert [e["reason"] for e in logs if e["event"] == "engage_refused"] == [f"not engaging: {reason}"]
 
 
 def test_faithpilot_takes_over_once_the_rates_suffice():
