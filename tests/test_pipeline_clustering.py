@@ -321,7 +321,7 @@ def _recorded_dbscan_calls(monkeypatch, events, imu, batch_us, config):
 
 
 def test_grid_dbscan_matches_sklearn_on_the_features_of_a_simulated_approach(monkeypatch):
-    from faithpilot.bench.batch import ApproachScene, approach_events, still_imu
+    from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.camera import CameraModel
     from faithpilot.config import FaithpilotConfig
 
@@ -356,3 +356,16 @@ def test_grid_dbscan_matches_sklearn_on_the_features_of_a_real_recording(monkeyp
             assert_same_dbscan(points, eps, labels, core, *dbscan(points, eps, ms, "sklearn"))
             clustered += core.any()
     assert clustered >= 5
+
+
+def test_bench_batch_prints_both_backends_and_their_dbscan_times(capsys):
+    import argparse
+
+    from faithpilot.bench import batch as bench_batch
+
+    args = argparse.Namespace(config=None, events=8_000, batch_ms=10.0, warmup=3, batches=2, seed=0)
+    assert bench_batch.run(args) == 0
+    out = capsys.readouterr().out
+    assert "DBSCAN grid (configured)" in out and "DBSCAN sklearn" in out
+    rows = [line.split() for line in out.splitlines() if line.split()[-1:] in (["yes"], ["NO"])]
+    assert [int(r[0]) for r in rows][:2] == [40, 400] and all(r[-1] == "yes" for r in rows), out

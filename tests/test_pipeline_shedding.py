@@ -3,7 +3,8 @@ and clustering.max_points vectors per DBSCAN, each excess counted in the drop co
 
 import numpy as np
 
-from faithpilot.bench.batch import ApproachScene, approach_events, batches, still_imu
+from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
+from faithpilot.bench.batch import batches
 from faithpilot.camera import CameraModel
 from faithpilot.config import FaithpilotConfig
 from faithpilot.pipeline.batch import PipelineState, run_batch, shed_events

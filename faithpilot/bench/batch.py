@@ -39,8 +39,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="timestamp jitter seed (default 0)")
 
 
+#: Point counts of the DBSCAN backend comparison, and the calls timed per backend and count.
+DBSCAN_POINTS = (40, 400, 4000)
+DBSCAN_REPEATS = 7
+
+
+def _time_batches(events, imu, config, args, batch_us):
+    """Every batch through a fresh pipeline; per timed batch its stage times, CPU time and sizes, and the last result."""
+    from faithpilot.pipeline.batch import PipelineState, run_batch
+
+    state = PipelineState.create(config)
+    rows, sizes, cpu_s = [], [], []
+    for i, (t, batch) in enumerate(batches(events, 0, (args.warmup + args.batches) * batch_us, batch_us)):
+        imu_batch = imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)]
+        cpu0 = time.process_time()
+        result = run_batch(batch, imu_batch, state, config)
+        if i >= args.warmup:
+            # CPU time beside wall time: on a shared machine the wall clock also counts other processes' turns.
+            cpu_s.append(time.process_time() - cpu0)
+            rows.append(result.stage_times_s)
+            sizes.append((result.events_in, result.events_kept, result.flow.size, int((result.labels >= 0).sum()),
+                          result.obstacles.size))
+    return rows, np.array(sizes), np.array(cpu_s), result
+
+
+def _with_backend(config, backend):
+    clustering = config.pipeline.clustering.model_copy(update={"backend": backend})
+    return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"clustering": clustering})})
+
+
+def _dbscan_comparison(result, config, camera) -> None:
+    """Both DBSCAN backends on even subsets of the last batch's clustering features, same eps and min_samples."""
+    from faithpilot.pipeline.clustering import candidate_features, dbscan
+
+    settings = config.pipeline.clustering
+    _, points = candidate_features(result.flow_derotated, result.ttc_s, settings, camera.width_px, camera.height_px)
+    print(f"DBSCAN on the last batch's features (eps {settings.eps:g}, min_samples {settings.min_samples}), "
+          f"median of {DBSCAN_REPEATS} calls:")
+    print(f"{'points':>8} {'sklearn ms':>11} {'grid ms':>9} {'speed-up':>9}  same labels")
+    for n in DBSCAN_POINTS:
+        sample = points if len(points) <= n else points[np.arange(n) * len(points) // n]  # an even subset
+        ms, out = {}, {}
+        for backend in ("sklearn", "grid"):
+            times = []
+            for _ in range(DBSCAN_REPEATS):
+                t0 = time.perf_counter()
+                out[backend] = dbscan(sample, settings.eps, settings.min_samples, backend)
+                times.append(time.perf_counter() - t0)
+            ms[backend] = float(np.median(times) * 1e3)
+        same = all(np.array_equal(a, b) for a, b in zip(out["sklearn"], out["grid"]))
+        print(f"{len(sample):>8} {ms['sklearn']:>11.3f} {ms['grid']:>9.3f} {ms['sklearn'] / ms['grid']:>8.0f}x  "
+              f"{'yes' if same else 'NO'}")
+
+
 def run(args: argparse.Namespace) -> int:
-    from faithpilot.pipeline.batch import STAGES, PipelineState, run_batch
+    from faithpilot.pipeline.batch import STAGES
 
     config = load_config(args.config)
     camera = CameraModel.from_settings(config.camera)
@@ -58,19 +111,11 @@ def run(args: argparse.Namespace) -> int:
     events = approach_events(camera, scene, 0, end_us, jitter_us=20.0, seed=args.seed)
     imu = still_imu(0, end_us)
 
-    state = PipelineState.create(config)
-    rows, sizes, cpu_s = [], [], []
-    for i, (t, batch) in enumerate(batches(events, 0, end_us, batch_us)):
-        imu_batch = imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)]
-        cpu0 = time.process_time()
-        result = run_batch(batch, imu_batch, state, config)
-        if i >= args.warmup:
-            # CPU time beside wall time: on a shared machine the wall clock also counts other processes' turns.
-            cpu_s.append(time.process_time() - cpu0)
-            rows.append(result.stage_times_s)
-            sizes.append((result.events_in, result.events_kept, result.flow.size, int((result.labels >= 0).sum()),
-                          result.obstacles.size))
-    sizes = np.array(sizes)
+    # The configured DBSCAN backend, then the other one on the same events, for the figures side by side.
+    backend = config.pipeline.clustering.backend
+    other = "sklearn" if backend == "grid" else "grid"
+    rows, sizes, cpu_s, result = _time_batches(events, imu, config, args, batch_us)
+    other_rows, _, other_cpu_s, _ = _time_batches(events, imu, _with_backend(config, other), args, batch_us)
     print(f"faithpilot bench batch: {args.batches} timed {args.batch_ms:g} ms batches after {args.warmup} warm-up, "
           f"one core; scene: {scene.speed_mps:.1f} m/s, pole at {scene.pole_depth_m:g} m, wall at "
           f"{scene.wall_left_depth_m:g} m (left) / {scene.wall_right_depth_m:g} m (right), {scene.cell_px:g} px checker")
@@ -78,13 +123,16 @@ def run(args: argparse.Namespace) -> int:
           f"flow vectors {np.median(sizes[:, 2]):.0f}, clustered {np.median(sizes[:, 3]):.0f}, "
           f"obstacles {np.median(sizes[:, 4]):.0f}")
     print(f"last decision: {result.decision.reason}")
-    print(f"{'stage':<12} {'median ms':>10} {'max ms':>10}")
+    print(f"{'':<12} {'DBSCAN ' + backend + ' (configured)':>21} {'DBSCAN ' + other:>21}")
+    print(f"{'stage':<12} {'median ms':>10} {'max ms':>10} {'median ms':>10} {'max ms':>10}")
     for stage in (*STAGES, "total"):
-        ms = np.array([r[stage] for r in rows]) * 1e3
-        print(f"{stage:<12} {np.median(ms):>10.3f} {ms.max():>10.3f}")
-    cpu_ms = np.array(cpu_s) * 1e3
-    print(f"{'total CPU':<12} {np.median(cpu_ms):>10.3f} {cpu_ms.max():>10.3f}")
+        ms, other_ms = (np.array([r[stage] for r in rs]) * 1e3 for rs in (rows, other_rows))
+        print(f"{stage:<12} {np.median(ms):>10.3f} {ms.max():>10.3f} {np.median(other_ms):>10.3f} {other_ms.max():>10.3f}")
+    cpu_ms, other_cpu_ms = cpu_s * 1e3, other_cpu_s * 1e3
+    print(f"{'total CPU':<12} {np.median(cpu_ms):>10.3f} {cpu_ms.max():>10.3f} {np.median(other_cpu_ms):>10.3f} "
+          f"{other_cpu_ms.max():>10.3f}")
+    _dbscan_comparison(result, config, camera)
     total_ms = float(np.median([r["total"] for r in rows]) * 1e3)
     verdict = "met" if total_ms <= TARGET_TOTAL_MS else "NOT met"
-    print(f"target: total <= {TARGET_TOTAL_MS:g} ms per batch (wall, median): {verdict} ({total_ms:.2f} ms)")
+    print(f"target: total <= {TARGET_TOTAL_MS:g} ms per batch (wall, median, {backend}): {verdict} ({total_ms:.2f} ms)")
     return 0

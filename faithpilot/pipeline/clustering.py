@@ -102,6 +102,23 @@ def _find(parent, i):
     return i
 
 
+_NO_CORE, _MIXED = -1, -2
+
+
+@njit
+def _cell_root(parent, core, cell_start, k):
+    """The union-find root all core points of cell k share; _NO_CORE if it has none, _MIXED if they differ."""
+    root = _NO_CORE
+    for s in range(cell_start[k], cell_start[k + 1]):
+        if core[s]:
+            r = _find(parent, s)
+            if root == _NO_CORE:
+                root = r
+            elif r != root:
+                return _MIXED
+    return root
+
+
 @njit
 def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
     """Exact DBSCAN (Euclidean, inclusive eps, min_samples counting the point itself) into labels and is_core.
@@ -138,24 +155,33 @@ def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
                 if count >= min_samples:
                     break
             core[s] = count >= min_samples
-    # Core points within eps of each other share a cluster: union-find over the core pairs.
+    # Core points within eps of each other share a cluster: union-find over the core pairs, cell pair by cell pair
+    # (each unordered pair once), skipping a pair whose cores already all share one root (most, inside a cluster).
     parent = np.arange(n)
     for k in range(n_cells):
-        for s in range(cell_start[k], cell_start[k + 1]):
-            if not core[s]:
+        for b in range(n_neighbours[k]):
+            kk = neighbours[k, b]
+            if kk < k:
                 continue
-            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
-            for b in range(n_neighbours[k]):
-                kk = neighbours[k, b]
-                for t in range(cell_start[kk], cell_start[kk + 1]):
-                    if t <= s or not core[t]:
-                        continue
-                    ra, rb = _find(parent, s), _find(parent, t)
-                    if ra == rb:  # already joined: no need to measure
-                        continue
+            root, other = _cell_root(parent, core, cell_start, k), _cell_root(parent, core, cell_start, kk)
+            if root == _NO_CORE or other == _NO_CORE or (root >= 0 and root == other):
+                continue
+            for s in range(cell_start[k], cell_start[k + 1]):
+                if not core[s] or (other >= 0 and _find(parent, s) == _find(parent, other)):
+                    continue  # not core, or already joined to every core of kk (they shared one root)
+                p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
+                joined = False
+                for t in range(s + 1 if kk == k else cell_start[kk], cell_start[kk + 1]):
                     d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
-                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
-                        parent[max(ra, rb)] = min(ra, rb)
+                    if core[t] and d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                        ra, rb = _find(parent, s), _find(parent, t)
+                        if ra != rb:
+                            parent[max(ra, rb)] = min(ra, rb)
+                            joined = True
+                if joined:  # the pair may be one component now (in a dense blob, after its first point)
+                    root = _cell_root(parent, core, cell_start, k)
+                    if root >= 0 and root == _cell_root(parent, core, cell_start, kk):
+                        break
     position = np.empty(n, dtype=np.int64)
     for s in range(n):
         position[order[s]] = s
