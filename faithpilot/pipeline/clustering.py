@@ -19,9 +19,9 @@ from faithpilot.queues import count_drop
 from faithpilot.types import FLOW_DTYPE
 
 NOISE = -1
-#: Cells per axis at most, so that a cell's key (c0 * d1 + c1) * d2 + c2 fits an int64; wider spreads get wider
-#: cells (never narrower than eps, so the 27 cells around a point still cover its eps-ball).
-_MAX_CELLS_PER_AXIS = 1 << 20
+#: Cells of the grid's bounding box at most (its lookup table: 256 kB); a wider spread gets wider cells on its
+#: longest axes (never narrower than eps, so the 27 cells around a point still cover its eps-ball).
+_MAX_CELLS = 1 << 15
 #: Cells are this much wider than eps: floating-point rounding in (p - lo) / cell can then never put two points
 #: within eps of each other two cells apart.
 _CELL_MARGIN = 1.0 + 1e-6
@@ -34,20 +34,28 @@ _OFFSETS = np.array(sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) fo
 
 @njit
 def _grid(points, eps):
-    """Bucket points into cells at least eps wide: (lo, cell, dims, order, cell_keys, cell_start).
+    """Bucket points into cells at least eps wide: (lo, cell, dims, order, cell_keys, cell_start, slot).
 
-    order sorts the points by cell; cell_keys are the occupied cells' keys, ascending; the points of occupied cell
-    k are order[cell_start[k]:cell_start[k + 1]]. Only occupied cells are stored, however wide the spread.
+    order sorts the points by cell; cell_keys are the occupied cells' keys (c0 * d1 + c1) * d2 + c2, ascending; the
+    points of occupied cell k are order[cell_start[k]:cell_start[k + 1]]; slot[key] is k, or -1 for an empty cell.
     """
     n = points.shape[0]
     lo = np.empty(3)
+    spread = np.empty(3)
     cell = np.empty(3)
-    dims = np.empty(3, dtype=np.int64)
+    cells = np.empty(3)
     for a in range(3):
         lo[a] = points[:, a].min()
-        spread = points[:, a].max() - lo[a]
-        cell[a] = max(eps * _CELL_MARGIN, spread / (_MAX_CELLS_PER_AXIS - 1))
-        dims[a] = np.int64(spread / cell[a]) + 1
+        spread[a] = points[:, a].max() - lo[a]
+        cell[a] = eps * _CELL_MARGIN
+        cells[a] = np.floor(spread[a] / cell[a]) + 1.0
+    while cells[0] * cells[1] * cells[2] > _MAX_CELLS:
+        a = np.argmax(cells)  # halve the cell count of the axis with the most
+        cell[a] = max(cell[a], spread[a] / np.floor(cells[a] / 2.0))
+        cells[a] = np.floor(spread[a] / cell[a]) + 1.0
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        dims[a] = np.int64(cells[a])
     keys = np.empty(n, dtype=np.int64)
     for j in range(n):
         c0 = np.int64((points[j, 0] - lo[0]) / cell[0])
@@ -68,27 +76,42 @@ def _grid(points, eps):
             cell_keys[k] = keys[order[m]]
             cell_start[k] = m
     cell_start[n_cells] = n
-    return lo, cell, dims, order, cell_keys, cell_start
+    slot = np.full(dims[0] * dims[1] * dims[2], -1, dtype=np.int64)
+    for k in range(n_cells):
+        slot[cell_keys[k]] = k
+    return lo, cell, dims, order, cell_keys, cell_start, slot
 
 
 @njit
-def _neighbour_cells(p0, p1, p2, lo, cell, dims, cell_keys, offsets, out):
-    """Fill out with the indices (into cell_keys) of the occupied cells around point p, own cell first; their count."""
+def _cell_of(p0, p1, p2, lo, cell, dims):
+    """The grid coordinates of the cell holding point p, and whether any of its 27 cells can lie in the grid."""
     f0 = np.floor((p0 - lo[0]) / cell[0])
     f1 = np.floor((p1 - lo[1]) / cell[1])
     f2 = np.floor((p2 - lo[2]) / cell[2])
-    # A point more than a cell outside the grid has no neighbour cell (and its float would not fit an int64).
-    if not (-1.0 <= f0 <= dims[0] and -1.0 <= f1 <= dims[1] and -1.0 <= f2 <= dims[2]):
-        return 0
-    q0, q1, q2 = np.int64(f0), np.int64(f1), np.int64(f2)
+    # A point more than a cell outside the grid has no neighbour cell (and its float might not fit an int64).
+    inside = -1.0 <= f0 <= dims[0] and -1.0 <= f1 <= dims[1] and -1.0 <= f2 <= dims[2]
+    if not inside:
+        return 0, 0, 0, False
+    return np.int64(f0), np.int64(f1), np.int64(f2), True
+
+
+@njit
+def _occupied_cell(q0, q1, q2, offset, dims, slot):
+    """The index of the occupied cell at grid coordinates q + offset, or -1 (empty or outside the grid)."""
+    c0, c1, c2 = q0 + offset[0], q1 + offset[1], q2 + offset[2]
+    if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
+        return -1
+    return slot[(c0 * dims[1] + c1) * dims[2] + c2]
+
+
+@njit
+def _neighbour_cells(p0, p1, p2, lo, cell, dims, slot, offsets, out):
+    """Fill out with the indices of the occupied cells around point p, own cell first; their count."""
+    q0, q1, q2, inside = _cell_of(p0, p1, p2, lo, cell, dims)
     count = 0
-    for o in range(offsets.shape[0]):
-        c0, c1, c2 = q0 + offsets[o, 0], q1 + offsets[o, 1], q2 + offsets[o, 2]
-        if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
-            continue
-        key = (c0 * dims[1] + c1) * dims[2] + c2
-        k = np.searchsorted(cell_keys, key)
-        if k < cell_keys.shape[0] and cell_keys[k] == key:
+    for o in range(offsets.shape[0] if inside else 0):
+        k = _occupied_cell(q0, q1, q2, offsets[o], dims, slot)
+        if k >= 0:
             out[count] = k
             count += 1
     return count
@@ -128,7 +151,7 @@ def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
     another in that order and labels a border point when the first one reaches it.
     """
     n = points.shape[0]
-    lo, cell, dims, order, cell_keys, cell_start = _grid(points, eps)
+    lo, cell, dims, order, cell_keys, cell_start, slot = _grid(points, eps)
     n_cells = cell_keys.shape[0]
     # Work in cell order (each cell's points contiguous); s is a point's position in that order.
     ps = np.empty((n, 3))
@@ -138,8 +161,7 @@ def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
     n_neighbours = np.empty(n_cells, dtype=np.int64)
     for k in range(n_cells):
         s = cell_start[k]
-        n_neighbours[k] = _neighbour_cells(ps[s, 0], ps[s, 1], ps[s, 2], lo, cell, dims, cell_keys, offsets,
-                                           neighbours[k])
+        n_neighbours[k] = _neighbour_cells(ps[s, 0], ps[s, 1], ps[s, 2], lo, cell, dims, slot, offsets, neighbours[k])
     eps2 = eps * eps
     core = np.zeros(n, dtype=np.bool_)
     for k in range(n_cells):
@@ -247,14 +269,18 @@ def _core_within_eps_kernel(points, cores, core_labels, eps, offsets, out):
     DBSCAN itself gives a border point the cluster of whichever core reaches it first, so any core within eps is a
     valid answer.
     """
-    lo, cell, dims, order, cell_keys, cell_start = _grid(cores, eps)
-    found = np.empty(offsets.shape[0], dtype=np.int64)
+    lo, cell, dims, order, _, cell_start, slot = _grid(cores, eps)
     eps2 = eps * eps
     for i in range(points.shape[0]):
         p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+        q0, q1, q2, inside = _cell_of(p0, p1, p2, lo, cell, dims)
         label = NOISE
-        for b in range(_neighbour_cells(p0, p1, p2, lo, cell, dims, cell_keys, offsets, found)):
-            for m in range(cell_start[found[b]], cell_start[found[b] + 1]):
+        # Cell by cell, stopping at the first hit: most points have one in their own cell.
+        for o in range(offsets.shape[0] if inside else 0):
+            k = _occupied_cell(q0, q1, q2, offsets[o], dims, slot)
+            if k < 0:
+                continue
+            for m in range(cell_start[k], cell_start[k + 1]):
                 j = order[m]
                 d0, d1, d2 = p0 - cores[j, 0], p1 - cores[j, 1], p2 - cores[j, 2]
                 if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
