@@ -5,8 +5,8 @@ it are different objects); TTC is in seconds from both flow components; a consta
 DBSCAN is the textbook one (border points join their cluster).
 
 Two DBSCAN backends (pipeline.clustering.backend): "grid", an exact DBSCAN in numba over a grid of eps-wide cells
-(about 0.1 ms for 400 points), and "sklearn", scikit-learn's, the reference its tests compare against (a fixed cost
-of milliseconds per call).
+(0.3 ms for 400 points of `faithpilot bench batch`), and "sklearn", scikit-learn's, the reference its tests compare
+against (a fixed cost of milliseconds per call: 4-26 ms for 40 to 400 points on the same machine).
 """
 
 from __future__ import annotations
