@@ -9,7 +9,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
 from faithpilot.control.settings import ControlSettings
@@ -49,6 +49,15 @@ class FaithpilotConfig(Section):
     safety: SafetySettings = SafetySettings()
     sim: SimSettings = SimSettings()
     logging: LoggingSettings = LoggingSettings()
+
+    @model_validator(mode="after")
+    def _check(self):
+        # MSP: the control loop writes an RC frame every tick, so a control rate above rc_rate_hz sets the frame rate.
+        fc = self.drivers.flight_controller
+        if fc.backend == "msp" and self.control.rate_hz > fc.rc_rate_hz:
+            if problem := fc.msp_budget_problem(self.control.rate_hz, "control.rate_hz", "drivers.flight_controller."):
+                raise ValueError(problem)
+        return self
 
 
 class ConfigError(ValueError):
@@ -101,6 +110,8 @@ def _not_a_number(value, integer: bool) -> str:
 
 
 def _describe(error: dict) -> str:
+    if not error["loc"] and error["type"] == "value_error":  # a check across sections: its message names the keys
+        return str(error["ctx"]["error"])
     key = ".".join(str(part) for part in error["loc"]) or "(top level)"
     if error["type"] == "extra_forbidden":
         return f"{key}: unknown key (check its spelling and section)"

@@ -89,7 +89,8 @@ def _set_raw_rc(twin, clock, frame, start_s, stop_s):
 @pytest.fixture
 def msp_twin():
     clock = FakeClock()
-    twin = InavTwin("msp", msp_override_channels=0b1111 | 1 << 6, clock=clock)  # R P Y T and AUX3 (channel 7)
+    # R P Y T and AUX3 (channel 7); each command answered as it arrives (no serial task on a fake clock).
+    twin = InavTwin("msp", msp_override_channels=0b1111 | 1 << 6, clock=clock, msp_task_period_s=None)
     yield twin, clock
     twin.close()
 
@@ -179,5 +180,38 @@ def test_mavlink_twin_flies_override_then_failsafes_on_silence():
             clock.t += 0.02
             twin.rx_cycle(twin.t_s())
         assert twin.failsafe and twin.flying.throttle_us == 1000
+    finally:
+        twin.close()
+
+
+def test_msp_one_command_per_serial_task_pass_and_a_bounded_rx_ring():
+    """D2: iNav processes one MSP command per serial-task pass; the rest waits in the UART's 256-byte RX ring, which
+    has no overflow check (a lap loses what it held)."""
+    clock = FakeClock()
+    twin = InavTwin("msp", clock=clock)  # the serial task is `serial_pass`, called here at 10 ms steps
+    replies = []
+    twin.write = lambda data: replies.append(data) or True
+    try:
+        rc = msp.request(msp.MSP_SET_RAW_RC, msp.encode_set_raw_rc(to_wire(RcFrame(throttle_us=1450), CH)))
+        twin.feed(rc + msp.request(msp.MSP2_INAV_STATUS) + msp.request(msp.MSP_ATTITUDE))
+        assert not replies and twin.msp_service.backlog == 3  # nothing answered between passes
+        for pass_no in range(1, 4):
+            clock.t += 0.01
+            assert twin.serial_pass()
+            assert len(replies) == pass_no and twin.msp_service.backlog == 3 - pass_no
+        assert not twin.serial_pass()  # nothing left: an idle pass
+        waited = [round(c.waited_s, 3) for c in twin.commands]
+        assert [c.name for c in twin.commands] == [msp.MSP_SET_RAW_RC, msp.MSP2_INAV_STATUS, msp.MSP_ATTITUDE]
+        assert waited == [0.01, 0.02, 0.03]
+        # No passes (the FC's serial task starved): the ring laps at 256 bytes and loses every command it held.
+        status = msp.request(msp.MSP2_INAV_STATUS)
+        for _ in range(256 // len(status)):
+            twin.feed(status)
+        assert twin.msp_service.backlog == 256 // len(status) and twin.msp_service.rx_overflows == 0
+        twin.feed(status)
+        assert twin.msp_service.rx_overflows == 1 and twin.msp_service.lost == 256 // len(status)
+        assert twin.msp_service.backlog == 0 and twin.msp_service.max_backlog == 256 // len(status)
+        twin.feed(status)  # the next command after the lap is parsed and served again
+        assert twin.serial_pass() and msp.parse_inav_status(msp.MspDecoder().feed(replies[-1])[0].payload)
     finally:
         twin.close()

@@ -24,7 +24,7 @@ class Telemetry:
 
     Angles follow MAVLink's ATTITUDE convention whatever the backend: roll positive right wing down, pitch positive
     nose up, yaw positive clockwise seen from above (MSP's pitch sign is flipped to match). Rates are iNav's
-    filtered gyro in its body axes, unremapped, as both MAVLink ATTITUDE and MSP_RAW_IMU report them.
+    filtered gyro in its body axes, unremapped, as MAVLink ATTITUDE reports them (the MSP backend does not poll them).
     """
 
     t_us: int

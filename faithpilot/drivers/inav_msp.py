@@ -4,17 +4,23 @@ iNav applies MSP_SET_RAW_RC only while the "MSP RC OVERRIDE" mode (permanent box
 channels in its `msp_override_channels`; the pilot switches that mode, so the pilot can always take over. `release()`
 simply stops sending: iNav holds the last values ~0.9 s, then hands the channels back to the pilot's receiver.
 
-Telemetry is polled, one command in flight at a time: MSP2_INAV_STATUS (armed, the override box, failsafe) every
-control tick, right behind the tick's MSP_SET_RAW_RC (every RC period while released), so the pilot's switch is
-known within one tick; MSP_ATTITUDE, MSP_RAW_IMU and MSP_RC once per telemetry period; MSP_BOXIDS once at start to
-find the override and failsafe boxes' bits in the status mode mask. (iNav serves one MSP command per 10 ms serial
-task pass, hardware_protocols.md D2: at 50 Hz RC and 20 Hz telemetry this asks for 160 commands/s.)
+The budget (hardware_protocols.md D2): iNav processes one MSP command per serial-task pass, 100 passes/s, so a 20 ms
+control tick holds two commands: the tick's MSP_SET_RAW_RC and one poll. faithpilot plans at most 90 commands/s
+(settings.MSP_PLANNED_COMMANDS_PER_S, checked when the config loads) and never has more than one poll in flight, so
+iNav's RX buffer holds at most the frame and one poll, and a frame waits at most one pass. Each RC frame (each RC
+period while released) is a slot for one poll behind it: MSP2_INAV_STATUS (armed, the override box, failsafe) in every
+`msp_status_every_frames`-th slot, so the pilot's switch is known within that many ticks; MSP_ATTITUDE and MSP_RC at
+their rates in the other slots. At 50 Hz: 50 frames + 25 status + 10 ATTITUDE + 5 MSP_RC = 90/s. A switch known
+within every tick would take every second pass (100/s with the frames, none left for the attitude): that needs a tick
+of 30 ms or more. MSP_RAW_IMU is not polled (nothing flies on iNav's rates; the camera has its own IMU): the rates
+are NaN. MSP_BOXIDS goes once at start to find the override and failsafe boxes' bits in the status mode mask.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import math
 
 import structlog
@@ -29,9 +35,7 @@ from faithpilot.queues import count_drop
 
 log = structlog.get_logger()
 
-#: Polled once per telemetry period; MSP2_INAV_STATUS goes every control tick.
-POLLED = (msp.MSP_ATTITUDE, msp.MSP_RAW_IMU, msp.MSP_RC)
-#: iNav answers within one serial-task pass (100 Hz); after this a poll counts as lost and the next one goes out.
+#: iNav answers within a pass or two (100 Hz); after this a poll counts as lost and the next one goes out.
 REPLY_TIMEOUT_S = 0.1
 
 
@@ -53,13 +57,12 @@ class MspLink(SerialFcLinkBase):
         self._decoder = msp.MspDecoder(name)
         self._awaiting: int | None = None
         self._answered = asyncio.Event()
-        self._ticked = asyncio.Event()  # send_rc wrote a control tick's frame: poll the status behind it
+        self._ticked = asyncio.Event()  # send_rc wrote a control tick's frame: a slot for a poll behind it
         self.box_ids: tuple[int, ...] | None = None
         self._override_bit: int | None = None
         self._failsafe_bit: int | None = None
         self._status: msp.InavStatus | None = None
         self._attitude: msp.MspAttitude | None = None
-        self._imu: msp.MspRawImu | None = None
         self._rc: RcFrame | None = None
         self._telemetry: Telemetry | None = None
         self.error_replies = 0
@@ -113,22 +116,27 @@ class MspLink(SerialFcLinkBase):
         while self.box_ids is None:
             if not await self._command(msp.MSP_BOXIDS):
                 await clock.sleep(0.2)
-        tick_s = 1.0 / self.settings.rc_rate_hz
-        period_s = 1.0 / self.settings.telemetry_rate_hz
-        next_round_s = clock.monotonic_s()
-        while True:
-            # Behind each control tick's RC frame (iNav has applied it, and its RX task has seen the pilot's switch as
-            # of then), or one RC period after the last status while no frames go out.
+        s = self.settings
+        tick_s = 1.0 / s.rc_rate_hz
+        per_slot = s.msp_reads_per_frame(s.rc_rate_hz)
+        periods_s = {msp.MSP_ATTITUDE: 1.0 / s.msp_attitude_rate_hz, msp.MSP_RC: 1.0 / s.msp_rc_poll_rate_hz}
+        slot_s = clock.monotonic_s()
+        due_s = dict.fromkeys(periods_s, slot_s)
+        for slot in itertools.count():
+            # A slot: right behind a control tick's RC frame (iNav serves the frame in its next pass, the poll in the
+            # one after, before the next frame), or one RC period after the last slot while no frames go out.
             with contextlib.suppress(TimeoutError):
-                async with clock.timeout(tick_s):
+                async with clock.timeout(max(0.0, slot_s + tick_s - clock.monotonic_s())):
                     await self._ticked.wait()
             self._ticked.clear()
-            await self._command(msp.MSP2_INAV_STATUS)
-            now = clock.monotonic_s()
-            if now >= next_round_s:
-                for cmd in POLLED:
-                    await self._command(cmd)
-                next_round_s = max(next_round_s + period_s, now)
+            slot_s = clock.monotonic_s()
+            polls = [msp.MSP2_INAV_STATUS] if slot % s.msp_status_every_frames == 0 else []
+            for cmd in sorted((c for c in periods_s if slot_s >= due_s[c]), key=due_s.get):
+                if len(polls) < per_slot:
+                    polls.append(cmd)
+                    due_s[cmd] = max(due_s[cmd] + periods_s[cmd], slot_s)
+            for cmd in polls:
+                await self._command(cmd)
 
     # ----- receiving ----------------------------------------------------------------------------------------------
     def _on_bytes(self, data: bytes) -> None:
@@ -155,8 +163,6 @@ class MspLink(SerialFcLinkBase):
             self._status = msp.parse_inav_status(payload)
         elif cmd == msp.MSP_ATTITUDE:
             self._attitude = msp.parse_attitude(payload)
-        elif cmd == msp.MSP_RAW_IMU:
-            self._imu = msp.parse_raw_imu(payload)
         elif cmd == msp.MSP_RC:
             self._rc = from_internal(msp.parse_rc(payload))
         elif cmd == msp.MSP_BOXIDS:
@@ -180,13 +186,12 @@ class MspLink(SerialFcLinkBase):
         status = self._status
         if status is None or self._last_rx_us is None:
             return None
-        att, imu = self._attitude, self._imu
+        att = self._attitude
         nan = math.nan
         roll, pitch, yaw = (
             (math.radians(att.roll_decideg / 10), -math.radians(att.pitch_decideg / 10), math.radians(att.yaw_deg))
             if att is not None else (nan, nan, nan)
         )
-        p, q, r = (math.radians(v) for v in imu.gyro_dps) if imu is not None else (nan, nan, nan)
         failsafe = status.box_active(self._failsafe_bit) or bool(status.arming_flags & msp.ARMING_FLAG_FAILSAFE_SYSTEM)
         return Telemetry(
             t_us=self._last_rx_us,
@@ -194,6 +199,6 @@ class MspLink(SerialFcLinkBase):
             override_mode_active=status.box_active(self._override_bit),
             failsafe=failsafe,
             roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-            p_radps=p, q_radps=q, r_radps=r,
+            p_radps=nan, q_radps=nan, r_radps=nan,  # MSP_RAW_IMU is not polled (module docstring)
             rc=self._rc,
         )

@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import Field, model_validator
 
 from faithpilot.settings_base import Section
+
+#: iNav processes one MSP command per port per serial-task pass, and that task runs at 100 Hz (fc_tasks.c TASK_SERIAL,
+#: msp_serial.c mspSerialProcessOnePort; hardware_protocols.md D2): commands/s it can serve on the MSP port.
+INAV_MSP_COMMANDS_PER_S = 100.0
+#: faithpilot plans at most this many of them. The rest is margin: the serial task has LOW priority and runs a full
+#: period after its last run, so a busy FC passes less often than 100 Hz, and RC frames must never queue.
+MSP_PLANNED_COMMANDS_PER_S = 90.0
 
 
 class ChannelSettings(Section):
@@ -80,9 +88,15 @@ class FlightControllerSettings(Section):
     baud: int = Field(115200, gt=0)
     #: Rate of RC frames sent to iNav, Hz (iNav drops the link after 100-200 ms without one).
     rc_rate_hz: float = Field(50.0, ge=20.0, le=100.0)
-    #: Rate of the telemetry polls (MSP: ATTITUDE, RAW_IMU, RC; the status goes every RC period) or of the requested
-    #: streams (MAVLink), Hz.
+    #: MAVLink: rate of the requested telemetry streams, Hz (MSP polls at the msp_* rates below).
     telemetry_rate_hz: float = Field(20.0, ge=1.0, le=50.0)
+    #: MSP: MSP2_INAV_STATUS (the pilot's override switch, armed, failsafe) goes behind every n-th RC frame, so the
+    #: switch is known within n control ticks (every n-th RC period while no frames go out).
+    msp_status_every_frames: int = Field(2, ge=1, le=10)
+    #: MSP: polls of MSP_ATTITUDE (tilt compensation, yaw hold) and of MSP_RC (the pilot's channels: a bumpless
+    #: takeover, AUX pass-through) per second, Hz. They go behind the RC frames that carry no status poll.
+    msp_attitude_rate_hz: float = Field(10.0, ge=1.0, le=50.0)
+    msp_rc_poll_rate_hz: float = Field(5.0, ge=1.0, le=50.0)
     #: iNav's `msp_override_channels`: bit i = internal channel i (0 roll, 1 pitch, 2 yaw, 3 throttle, 4 AUX1...).
     msp_override_mask: int = Field(0b1111, ge=1, le=0xFFFF)
     mavlink_system_id: int = Field(255, ge=1, le=255)
@@ -103,7 +117,40 @@ class FlightControllerSettings(Section):
         if self.rate_window_s * lowest_hz < 1.0:
             raise ValueError(f"rate_window_s = {self.rate_window_s} s must hold one message at the lowest minimum "
                              f"rate ({lowest_hz:g} Hz): at least {1 / lowest_hz:g} s")
+        if self.backend == "msp" and (problem := self.msp_budget_problem(self.rc_rate_hz, "rc_rate_hz")):
+            raise ValueError(problem)
         return self
+
+    def msp_reads_per_frame(self, rc_frames_hz: float) -> int:
+        """Polls that go behind one RC frame: each takes a serial-task pass after the frame's own, and all of them are
+        served before the next frame, with the planned margin (at least one: at 50 Hz the frame and one poll)."""
+        passes = math.floor(MSP_PLANNED_COMMANDS_PER_S / rc_frames_hz + 1e-9)
+        return max(1, passes - 1)
+
+    def msp_commands_per_s(self, rc_frames_hz: float) -> float:
+        """MSP commands/s the MSP schedule asks of iNav with `rc_frames_hz` RC frames/s."""
+        status_hz = rc_frames_hz / self.msp_status_every_frames
+        return rc_frames_hz + status_hz + self.msp_attitude_rate_hz + self.msp_rc_poll_rate_hz
+
+    def msp_budget_problem(self, rc_frames_hz: float, rc_key: str, prefix: str = "") -> str | None:
+        """Why the MSP schedule does not fit iNav's serial task with `rc_frames_hz` RC frames/s (set by `rc_key`; this
+        section's keys named with `prefix`), or None when it fits: at most MSP_PLANNED_COMMANDS_PER_S in all, and the
+        polls fit behind the frames they go behind."""
+        polls_hz = self.msp_attitude_rate_hz + self.msp_rc_poll_rate_hz
+        asked = self.msp_commands_per_s(rc_frames_hz)
+        rates = (f"{rc_key} = {rc_frames_hz:g}, {prefix}msp_status_every_frames = {self.msp_status_every_frames}, "
+                 f"{prefix}msp_attitude_rate_hz = {self.msp_attitude_rate_hz:g}, "
+                 f"{prefix}msp_rc_poll_rate_hz = {self.msp_rc_poll_rate_hz:g}")
+        if asked > MSP_PLANNED_COMMANDS_PER_S + 1e-9:
+            return (f"MSP schedule asks {asked:g} commands/s ({rates}: RC frames + status + ATTITUDE + MSP_RC), "
+                    f"more than the {MSP_PLANNED_COMMANDS_PER_S:g}/s planned of the {INAV_MSP_COMMANDS_PER_S:g}/s iNav "
+                    f"serves (one per 10 ms serial-task pass): lower a rate or raise {prefix}msp_status_every_frames")
+        free_hz = rc_frames_hz * self.msp_reads_per_frame(rc_frames_hz) - rc_frames_hz / self.msp_status_every_frames
+        if polls_hz > free_hz + 1e-9:
+            return (f"MSP polls of {polls_hz:g}/s do not fit behind the RC frames ({rates}): "
+                    f"{free_hz:g}/s of room after the status polls, each RC period holding "
+                    f"{self.msp_reads_per_frame(rc_frames_hz)} poll(s) of 10 ms")
+        return None
 
 
 class CrsfSettings(Section):

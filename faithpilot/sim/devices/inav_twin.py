@@ -12,10 +12,16 @@ What it models (hardware_protocols.md D1-D4):
   `honours_rate_requests=False` it is an older build that ignores both requests (and answers no COMMAND_LONG):
   each stream goes out at its `mavlink_*_rate` setting through iNav's 50 Hz scheduler
   (mavlink_codec.inav_delivered_rate_hz), HEARTBEAT with VFR_HUD on extra2.
+* MSP service (D2): iNav's serial task runs every `msp_task_period_s` (10 ms, 100 Hz) and processes at most one
+  command per port per pass; the rest waits in the UART's RX ring (`rx_buffer_bytes`, 256 as iNav's
+  UARTn_RX_BUFFER_SIZE), which has no overflow check: a write that laps the read pointer loses what it held
+  (`msp_service` counts it). `msp_task_period_s=None` answers each command as it arrives (fake-clock timelines).
 * Every RX cycle (each accepted RC frame, and `rx_rate_hz` ticks between) calls `on_rc(frame, t_s)` with the
-  channels iNav would fly; every command received is recorded with its time (faithpilot.clock) in `commands`.
+  channels iNav would fly; every command is recorded in `commands` with the time its last byte arrived
+  (faithpilot.clock) and, MSP, how long it waited in the RX ring for its serial-task pass.
 Simplifications: a flight channel outside 885..2115 is held and its frame does not refresh the link timer (iNav
-tolerates 300 ms of invalid pulses first); MSP commands are answered at once (iNav serves one per 10 ms task pass).
+tolerates 300 ms of invalid pulses first); bytes arrive whole (no wire time at the baud rate); an RX overflow loses
+the whole ring (iNav keeps the bytes written after the lap, which its parser then mostly rejects).
 """
 
 from __future__ import annotations
@@ -116,10 +122,33 @@ def msp_override_timer(failsafe_delay: int, recovery_delay: int) -> RxTimer:
 
 @dataclass(frozen=True)
 class ReceivedCommand:
+    #: When its last byte arrived (faithpilot.clock, s).
     t_s: float
     #: MSP command number or MAVLink message name.
     name: int | str
     message: object
+    #: MSP: from its arrival to the serial-task pass that processed it, s.
+    waited_s: float = 0.0
+
+
+#: iNav's serial task period (fc_tasks.c TASK_SERIAL, 100 Hz): one MSP command per port per pass (D2), s.
+MSP_TASK_PERIOD_S = 0.01
+#: iNav's UART RX ring, bytes (drivers/serial_uart.h UARTn_RX_BUFFER_SIZE).
+RX_BUFFER_BYTES = 256
+
+
+@dataclass
+class MspService:
+    """What the twin's serial task did with the MSP commands that arrived."""
+
+    arrived: int = 0
+    served: int = 0
+    #: Commands waiting after a pass (or an arrival), now and at most.
+    backlog: int = 0
+    max_backlog: int = 0
+    #: Times the RX ring overflowed, and the commands it held then (lost, never answered).
+    rx_overflows: int = 0
+    lost: int = 0
 
 
 class PtyDevice:
@@ -211,10 +240,12 @@ class InavTwin(PtyDevice):
         mavlink_rates: dict[str, int] | None = None,
         on_rc: Callable[[RcFrame, float], None] | None = None,
         clock: Callable[[], float] = process_clock.monotonic_s,
+        msp_task_period_s: float | None = MSP_TASK_PERIOD_S,
+        rx_buffer_bytes: int = RX_BUFFER_BYTES,
         name: str = "inav_twin",
     ):
-        """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` themselves.
-        `mavlink_rates`, `honours_rate_requests`: see `configure_rates`."""
+        """`clock` (s) drives every timer; tests pass a fake one and call `rx_cycle` / `feed` (and, MSP, `serial_pass`
+        or `msp_task_period_s=None`) themselves. `mavlink_rates`, `honours_rate_requests`: see `configure_rates`."""
         if protocol not in ("msp", "mavlink"):
             raise ValueError(f"InavTwin protocol must be 'msp' or 'mavlink', got {protocol!r}")
         super().__init__(name)
@@ -242,6 +273,15 @@ class InavTwin(PtyDevice):
         self._override_us = [1500, 1500, 1500, RX_MIN_US] + [1500] * (rc_channel_count - 4)
         self._override_us[arm_index] = 1000
         self._msp_decoder = msp.MspDecoder(name)
+        if msp_task_period_s is not None and msp_task_period_s <= 0:
+            raise ValueError(f"InavTwin msp_task_period_s must be positive or None, got {msp_task_period_s}")
+        self.msp_task_period_s = msp_task_period_s
+        self.rx_buffer_bytes = rx_buffer_bytes
+        #: Complete requests in the RX ring, oldest first: (arrival s, frame, stream position of its end).
+        self._msp_waiting: deque[tuple[float, msp.MspFrame, int]] = deque()
+        self._bytes_in = 0  # bytes received, and read out of the ring by the serial task
+        self._bytes_read = 0
+        self.msp_service = MspService()
 
         # MAVLink mode: iNav's only receiver.
         self._mav_us = [MAVLINK_INITIAL_US] * 18
@@ -358,7 +398,9 @@ class InavTwin(PtyDevice):
             await process_clock.sleep(period_s)
 
     def _loops(self) -> list:
-        return [self._rx_loop()] + ([self._stream_loop()] if self.protocol == "mavlink" else [])
+        if self.protocol == "mavlink":
+            return [self._rx_loop(), self._stream_loop()]
+        return [self._rx_loop()] + ([self._serial_task_loop()] if self.msp_task_period_s is not None else [])
 
     # ----- bytes in -----------------------------------------------------------------------------------------------
     def feed(self, data: bytes) -> None:
@@ -367,16 +409,67 @@ class InavTwin(PtyDevice):
 
     def _on_bytes(self, data: bytes, t_mono_s: float) -> None:
         if self.protocol == "msp":
-            for frame in self._msp_decoder.feed(data):
-                self.commands.append(ReceivedCommand(t_mono_s, frame.cmd, frame))
-                if frame.direction == "<":
-                    self._answer_msp(frame)
+            self._msp_receive(data, t_mono_s)
         else:
             for message in self._codec.feed(data):
                 self.commands.append(ReceivedCommand(t_mono_s, message.get_type(), message))
                 self._handle_mavlink(message)
 
     # ----- MSP ----------------------------------------------------------------------------------------------------
+    def _msp_receive(self, data: bytes, t_mono_s: float) -> None:
+        """Bytes into the RX ring; complete requests wait there for a serial-task pass (at once without the limit)."""
+        stats = self.msp_service
+        self._bytes_in += len(data)
+        if self.msp_task_period_s is not None and self._bytes_in - self._bytes_read >= self.rx_buffer_bytes:
+            # iNav's UART ISR writes without checking the read pointer: lapping it empties the ring.
+            stats.rx_overflows += 1
+            stats.lost += len(self._msp_waiting)
+            count_drop(self.name, "rx_overflow")
+            log.warning("inav_twin_rx_overflow", twin=self.name, bytes=self._bytes_in - self._bytes_read,
+                        commands_lost=len(self._msp_waiting))
+            self._msp_waiting.clear()
+            self._msp_decoder = msp.MspDecoder(self.name)
+            self._bytes_read = self._bytes_in
+            stats.backlog = 0
+            return
+        decoder = self._msp_decoder
+        decoder.receive_data(data)
+        while (frame := decoder.next_frame()) is not None:
+            if frame.direction != "<":
+                self.commands.append(ReceivedCommand(t_mono_s, frame.cmd, frame))
+                continue  # not a request ('>' or '!'): iNav's parser skips it, no pass spent on it
+            stats.arrived += 1
+            self._msp_waiting.append((t_mono_s, frame, self._bytes_in - decoder.buffered))
+        if self.msp_task_period_s is None:
+            while self.serial_pass():
+                pass
+        stats.backlog = len(self._msp_waiting)
+        stats.max_backlog = max(stats.max_backlog, stats.backlog)
+
+    def serial_pass(self) -> bool:
+        """One pass of iNav's serial task: read the RX ring up to the end of the oldest complete request and process
+        it (False when none waits: the pass then reads every byte there into the parser)."""
+        if not self._msp_waiting:
+            self._bytes_read = self._bytes_in
+            return False
+        arrived_s, frame, end = self._msp_waiting.popleft()
+        self._bytes_read = end
+        stats = self.msp_service
+        stats.served += 1
+        stats.backlog = len(self._msp_waiting)
+        self.commands.append(ReceivedCommand(arrived_s, frame.cmd, frame, self._clock() - arrived_s))
+        self._answer_msp(frame)
+        return True
+
+    async def _serial_task_loop(self) -> None:
+        """iNav's TASK_SERIAL: a pass every `msp_task_period_s`, on time (iNav's best case), none made up later."""
+        period_s = self.msp_task_period_s
+        next_s = process_clock.monotonic_s()
+        while True:
+            self.serial_pass()
+            next_s = max(next_s + period_s, process_clock.monotonic_s())
+            await process_clock.sleep(next_s - process_clock.monotonic_s())
+
     def _answer_msp(self, request: msp.MspFrame) -> None:
         try:
             payload = self._msp_reply_payload(request)
