@@ -81,10 +81,11 @@ def run(rig_factory, seconds, during=None):
 
 
 def test_pole_approach_cruise_avoid_recover_cruise(warm_pipeline):
-    # Open loop the pipeline collides 0.54 s in; AVOID (1.5 s) and RECOVER (1 s) follow. 4 s of flight leave ~1 s
-    # for a late first collision when the machine is loaded (3.3 s left 0.26 s, and a fresh-clone CI run missed it).
-    events, imu = two_segment_approach(1_800_000, 4_300_000)
-    code, process, rig = run(lambda: TwinRig(CONFIG, events, imu), 4.0)
+    # Open loop the pipeline collides 0.96 s in (true TTC 1.54 s; the plane fit before the real-pixel burst rule
+    # overstated speeds and collided at 0.46 s, true TTC 2.04 s); AVOID (1.5 s) and RECOVER (1 s) follow. 5 s of
+    # flight leave ~1.5 s for a late first collision when the machine is loaded.
+    events, imu = two_segment_approach(1_800_000, 5_300_000)
+    code, process, rig = run(lambda: TwinRig(CONFIG, events, imu), 5.0)
     assert code == 0
     path = [(t.source, t.target) for t in process.core.history]
     assert path[:4] == [(Mode.MANUAL, Mode.CRUISE), (Mode.CRUISE, Mode.AVOID), (Mode.AVOID, Mode.RECOVER),
