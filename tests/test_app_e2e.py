@@ -11,7 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from faithpilot import clock
 from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
+from faithpilot.app import FlightStats
 from faithpilot.bench.latency import TwinRig, fly_rig, pilot_frame
 from faithpilot.camera import CameraModel
 from faithpilot.config import FaithpilotConfig
@@ -68,11 +70,11 @@ def roll_spans(rig):
     return spans
 
 
-def run(rig_factory, seconds, during=None):
+def run(rig_factory, seconds, during=None, stats=None):
     async def main():
         rig = rig_factory()
         try:
-            code, process = await fly_rig(rig, seconds, during=during(rig) if during else None)
+            code, process = await fly_rig(rig, seconds, during=during(rig) if during else None, stats=stats)
         finally:
             rig.close()
         return code, process, rig
@@ -109,35 +111,49 @@ def fault_rig(collide_from_us=None, collide_to_us=None):
 
 
 def wait_mode(process, mode, timeout_s=3.0):
+    """Wait on the process clock, the flight's own, for the flight to reach `mode`."""
     async def waiter():
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
+        deadline = clock.monotonic_s() + timeout_s
         while process.core.mode is not mode:
-            assert loop.time() < deadline, f"never reached {mode}, at {process.core.mode}"
-            await asyncio.sleep(0.005)
+            assert clock.monotonic_s() < deadline, f"never reached {mode}, at {process.core.mode}"
+            await clock.sleep(0.005)
 
     return waiter()
 
 
-def test_pilot_switch_mid_avoid_released_within_one_tick():
+@pytest.fixture
+def slow_clock():
+    """The flight, its devices and the test's script on a process clock running at a quarter of real time, so that
+    a loaded machine still starts the flight before the scripted collision and keeps its ticks (measured on a shared
+    2-core machine with two busy processes beside: the flight engaged after the collision window, 2 runs in 8)."""
+    clock.set_speed(0.25)
+    yield
+    clock.reset()
+
+
+def test_pilot_switch_mid_avoid_released_within_one_tick(slow_clock):
     marks = {}
 
     def during(rig):
         async def script(process):
             await wait_mode(process, Mode.AVOID)
-            await asyncio.sleep(0.4)
-            marks["switch_s"] = time.monotonic()  # the twin records on this clock
+            await clock.sleep(0.4)
+            marks["switch_s"] = clock.monotonic_s()  # the twin records on this clock
             rig.set_pilot(pilot_frame(rig.config, override_on=False))
             await wait_mode(process, Mode.MANUAL)
 
         return script
 
-    code, process, rig = run(fault_rig(1_000_000, 1_100_000), 2.4, during)
+    code, process, rig = run(fault_rig(1_000_000, 1_100_000), 2.4, during, FlightStats(keep_all=True))
     assert code == 0
     status_after = [c.t_s for c in rig.inav.commands if c.name == MSP2_INAV_STATUS and c.t_s >= marks["switch_s"]]
     told_s = status_after[0]  # the first status reply showing the box off went out here
     frames_after = [t for t, _ in rig.rc_commands() if t >= told_s]
-    assert not frames_after or frames_after[-1] - told_s <= PERIOD_S + 0.005
+    # One tick, as the control loop actually ran: a tick due within a period of the reply may start late on a
+    # loaded machine (its lateness measured by the loop itself), and the release waits for that tick.
+    late_s = max(late_us for due_us, late_us in process.stats.tick_log
+                 if abs(due_us * 1e-6 - told_s) <= PERIOD_S) * 1e-6
+    assert not frames_after or frames_after[-1] - told_s <= PERIOD_S + late_s + 0.005, (frames_after[-1] - told_s, late_s)
     assert process.core.mode is Mode.MANUAL and "MSP RC OVERRIDE mode off" in process.core.history[-1].cause
 
 

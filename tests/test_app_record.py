@@ -19,6 +19,11 @@ from faithpilot.recording import load_recording
 
 TESTS = Path(__file__).resolve().parent
 FLIGHT_S = 3.0
+#: The recorded process runs on a slowed process clock (faithpilot.clock): every part of it — control ticks,
+#: freshness limits, the twins, the camera's stream — sees a 3 s flight while the pipeline has four times the real
+#: time per batch, so a loaded machine gives the same flight (on this 2-core machine shared with other jobs, the
+#: pipeline ran 17 of the 50 batches a second in real time, dropping the rest, and the test failed 1 run in 2).
+CLOCK_SPEED = 0.25
 #: Freshness limits with margin: the twins, the feeder and the pipeline share one process on shared CI cores.
 CONFIG_TOML = """
 [safety]
@@ -32,20 +37,25 @@ pipeline_timeout_ms = 600
 
 def approach_devices(config):
     """A pole 5 m ahead at 2 m/s in front of a wall twice as far on the right as on the left (as test_app_e2e)."""
+    from faithpilot import clock
     from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.bench.latency import TwinRig
     from faithpilot.camera import CameraModel
+    from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
+    from faithpilot.types import empty_events, empty_imu
 
     end_us = round((FLIGHT_S + 1.0) * 1e6)
     scene = ApproachScene(speed_mps=2.0, pole_x_m=(-0.3, 0.1), pole_depth_m=5.0, wall_left_depth_m=7.0,
                           wall_right_depth_m=14.0)
     events = approach_events(CameraModel.from_settings(config.camera), scene, 0, end_us, jitter_us=20.0, seed=1)
-    rig = TwinRig(config, events, still_imu(0, end_us))
-    rig.feeder.start()
-    return rig.devices
+    clock.set_speed(CLOCK_SPEED)  # before the twins start: everything runs on the one clock
+    # The approach plays once the flight process starts the camera: the pipeline loads first (seconds on a loaded
+    # machine), and a stream begun before it would be over, or buffered and read in one burst, by then.
+    camera = FakeDvs240Backend.from_arrays(events, still_imu(0, end_us), realtime=True)
+    return TwinRig(config, empty_events(), empty_imu(), camera=camera).devices
 
 
-def faithpilot(*args, timeout_s=120):
+def faithpilot(*args, timeout_s=600):  # a hang guard: a loaded machine takes minutes to start a pipeline
     env = {**os.environ, "PYTHONPATH": str(TESTS)}
     env.pop("NOTIFY_SOCKET", None)
     return subprocess.run([sys.executable, "-m", "faithpilot", *args], env=env, capture_output=True, text=True,

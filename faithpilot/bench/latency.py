@@ -14,10 +14,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import threading
-import time
 
 import numpy as np
 
+from faithpilot import clock
 from faithpilot.app import FlightProcess, FlightStats
 from faithpilot.config import FaithpilotConfig, load_config
 from faithpilot.drivers.channels import RcFrame
@@ -41,7 +41,8 @@ def encode_chunks(encoder, events: np.ndarray, imu: np.ndarray, chunk_us: int = 
 
 
 class EventFeeder(threading.Thread):
-    """Releases pre-encoded chunks into the fake camera as real time passes (chunk k once k·chunk_us has elapsed)."""
+    """Releases pre-encoded chunks into the fake camera as the process clock passes (chunk k once k·chunk_us has
+    elapsed since `start()`)."""
 
     def __init__(self, camera, chunks: list[bytes], chunk_us: int = 1000):
         super().__init__(name="event-feeder", daemon=True)
@@ -51,10 +52,10 @@ class EventFeeder(threading.Thread):
         self.paused = False
 
     def run(self) -> None:
-        started_s = time.monotonic()
+        started_s = clock.monotonic_s()
         sent = 0
-        while sent < len(self.chunks) and not self.stop_event.wait(self.chunk_us * 1e-6):
-            due = min(int((time.monotonic() - started_s) * 1e6) // self.chunk_us + 1, len(self.chunks))
+        while sent < len(self.chunks) and not clock.wait(self.stop_event, self.chunk_us * 1e-6):
+            due = min(int((clock.monotonic_s() - started_s) * 1e6) // self.chunk_us + 1, len(self.chunks))
             if not self.paused:
                 data = b"".join(self.chunks[sent:due])
                 if data:
@@ -83,7 +84,9 @@ class TwinRig:
     Faults: `camera_backend.unplug()`, `feeder.paused`, `tfmini.set_silent()`, `inav.silent`, the pilot's switch
     (`set_pilot`), bytes written to `inav.master` reach the link as garbage."""
 
-    def __init__(self, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None):
+    def __init__(self, config: FaithpilotConfig, events: np.ndarray, imu: np.ndarray, pipeline=None, camera=None):
+        """`events` and `imu` go to the camera through the feeder from `feeder.start()` on; or `camera` is a fake
+        DVS240 of the caller's (FakeDvs240Backend.from_arrays plays its recording once the host starts it)."""
         from faithpilot.app import build_devices
         from faithpilot.sim.devices.crsf_twin import CrsfTwin
         from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
@@ -105,7 +108,7 @@ class TwinRig:
         self.set_pilot(pilot_frame(config))
         drivers = d.model_copy(update={k: getattr(d, k).model_copy(update=v) for k, v in ports.items()})
         self.config = config.model_copy(update={"drivers": drivers})
-        self.camera_backend = FakeDvs240Backend()
+        self.camera_backend = FakeDvs240Backend() if camera is None else camera
         self.feeder = EventFeeder(self.camera_backend, encode_chunks(self.camera_backend.encoder, events, imu))
         self.devices = build_devices(self.config, usb_backend=self.camera_backend)
         self.devices.pipeline = pipeline
@@ -141,7 +144,7 @@ async def fly_rig(rig: TwinRig, seconds: float, during=None, stats: FlightStats 
     """Run the flight process on the rig for `seconds`; `during(process)` runs alongside. Returns (code, process)."""
     process = FlightProcess(rig.config, rig.devices, dry_run=dry_run, notifier=Notifier({}), stats=stats)
     stop = asyncio.Event()
-    asyncio.get_running_loop().call_later(seconds, stop.set)
+    clock.call_later(asyncio.get_running_loop(), seconds, stop.set)
     rig.feeder.start()
     task = asyncio.create_task(process.run(stop))
     if during is not None:
