@@ -20,3 +20,9 @@ def shared_data() -> Path:
         pytest.skip(f"{SHARED_DATA} is absent: the real recordings' licence is not stated, so they are read from "
                     "../shared beside the checkout only")
     return SHARED_DATA
+
+
+def pytest_collection_modifyitems(items):
+    """Tests marked slow run first (the order is otherwise kept): under `pytest -n 2` a long test then overlaps the
+    rest of the suite instead of starting near its end and running alone."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

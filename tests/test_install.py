@@ -5,6 +5,7 @@ install that followed: `No module named 'faithpilot.pipeline.settings'`)."""
 
 import os
 import re
+import resource
 import subprocess
 import sys
 import time
@@ -59,7 +60,7 @@ def _readme_commands() -> list[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)  # two installs and a cold-cache flight: about 2 min on an idle machine, 5+ under load
+@pytest.mark.timeout(1800)  # a hang guard: two installs and a cold-cache flight take minutes, many more under load
 def test_the_readme_commands_in_sequence_leave_a_working_cli(tmp_path):
     clone = tmp_path / "faithpilot"
     subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
@@ -67,11 +68,12 @@ def test_the_readme_commands_in_sequence_leave_a_working_cli(tmp_path):
     install_tests, run_tests = install_and_test.rsplit(" && ", 1)
     assert "pytest" in run_tests and "pip install ." in install_and_fly  # the README still reads as expected
     env = _environment(XDG_CACHE_HOME=str(tmp_path / "cache"))
-    started_s = time.monotonic()
     for command in (install_and_fly, install_tests):  # the suite itself is this test's caller, not run again
+        started_s, cpu = time.monotonic(), resource.getrusage(resource.RUSAGE_CHILDREN)
         result = subprocess.run(["bash", "-c", command], cwd=clone, env=env, capture_output=True, text=True)
         assert result.returncode == 0, f"{command}\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}"
-        print(f"{command}: {time.monotonic() - started_s:.0f} s")
+        done = resource.getrusage(resource.RUSAGE_CHILDREN)
+        print(f"{command}: {time.monotonic() - started_s:.0f} s, CPU {done.ru_utime + done.ru_stime - cpu.ru_utime - cpu.ru_stime:.0f} s")
     left = [p for p in (clone / ".venv" / "lib").glob("python*/site-packages/faithpilot")]
     assert left == [], f"the uninstalled package left {sorted(p.name for p in left[0].rglob('*'))[:5]}"
     cli = clone / ".venv" / "bin" / "faithpilot"
