@@ -43,6 +43,13 @@ def test_unit_is_notify_with_watchdog_restart_and_unprivileged_user():
     assert service["RestartPreventExitStatus"] == "2"  # a bad config does not restart-loop
 
 
+def test_unit_compiles_every_kernel_before_the_flight_process_starts():
+    service = unit()["Service"]
+    run = service["ExecStart"].split()
+    assert service["ExecStartPre"].split() == [run[0], "warm-up", *run[2:]]  # the same program and config
+    assert service["TimeoutStartSec"] == "5min"  # a cold cache on a companion computer: minutes, not 90 s
+
+
 def test_unit_drops_what_the_process_does_not_need():
     d = service_directives()
     one = {k: v[-1] for k, v in d.items()}
@@ -104,9 +111,8 @@ def test_udev_rule_matches_only_the_dvs240_and_only_tty_devices():
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
 def test_systemd_analyze_accepts_the_unit(tmp_path):
     text = (SYSTEMD / "faithpilot.service").read_text()
-    exec_line = next(line for line in text.splitlines() if line.startswith("ExecStart="))
     copy = tmp_path / "faithpilot.service"
-    copy.write_text(text.replace(exec_line, f"ExecStart={sys.executable} -m faithpilot run"))
+    copy.write_text(text.replace("/opt/faithpilot/venv/bin/faithpilot ", f"{sys.executable} -m faithpilot "))
     result = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True)
     complaints = [line for line in (result.stdout + result.stderr).splitlines() if str(copy) in line or "faithpilot.service:" in line]
     assert not complaints, "\n".join(complaints)

@@ -5,12 +5,14 @@ import argparse
 import importlib
 import os
 import pkgutil
+import re
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+from conftest import REPO
 from numba.core.registry import CPUDispatcher
 
 import faithpilot.pipeline
@@ -21,8 +23,9 @@ from faithpilot.drivers.dvs240_codec import Dvs240Decoder
 from faithpilot.pipeline.batch import PipelineState, run_batch
 from faithpilot.sim.devices.fx3_encoder import timestamp_word, words_to_bytes, x_word, y_word
 
-#: TimeoutStopSec= of systemd/faithpilot.service.
-UNIT_STOP_TIMEOUT_S = 5.0
+#: TimeoutStopSec= of the systemd unit, s.
+UNIT_STOP_TIMEOUT_S = float(re.search(r"^TimeoutStopSec=(\d+)s$", (REPO / "systemd" / "faithpilot.service").read_text(),
+                                      re.M).group(1))
 
 
 def _compiled_signatures():
