@@ -62,7 +62,7 @@ def _readme_commands() -> list[str]:
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # a hang guard: two installs and a cold-cache flight take minutes, many more under load
 def test_the_readme_commands_in_sequence_leave_a_working_cli(tmp_path):
-    clone = tmp_path / "faithpilot"
+    clone = tmp_path / "checkout"  # not "faithpilot": a folder of that name in the cwd would shadow the package
     subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
     install_and_fly, install_and_test = _readme_commands()
     install_tests, run_tests = install_and_test.rsplit(" && ", 1)
