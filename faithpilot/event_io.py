@@ -173,27 +173,27 @@ def read_ecd_events(path: str | Path, sensor_px: tuple[int, int] = (SENSOR_WIDTH
     return out
 
 
+def _timed_table(path: Path, what: str, dtype: np.dtype, fields) -> np.ndarray:
+    """A text table `t c1 c2 ...` (t in seconds) -> `dtype` with t_us and the columns in `fields`' order."""
+    d = _read_table(path, 1 + len(fields), what)
+    out = np.empty(d.shape[0], dtype=dtype)
+    out["t_us"] = _seconds_to_us(path, d[:, 0])
+    for k, name in enumerate(fields, start=1):
+        out[name] = d[:, k]
+    return out
+
+
 def read_ecd_imu(path: str | Path) -> np.ndarray:
     """imu.txt -> IMU_DTYPE, axes as the file has them (no remapping); temp_c NaN (the layout has none)."""
-    path = Path(path)
-    d = _read_table(path, 7, "IMU (t ax ay az gx gy gz)")
-    out = np.empty(d.shape[0], dtype=IMU_DTYPE)
-    out["t_us"] = _seconds_to_us(path, d[:, 0])
-    for k, name in enumerate(_IMU_FIELDS, start=1):
-        out[name] = d[:, k]
+    out = _timed_table(Path(path), "IMU (t ax ay az gx gy gz)", IMU_DTYPE, _IMU_FIELDS)
     out["temp_c"] = np.nan
     return out
 
 
 def read_ecd_groundtruth(path: str | Path) -> np.ndarray:
     """groundtruth.txt -> GROUNDTRUTH_DTYPE."""
-    path = Path(path)
-    d = _read_table(path, 8, "ground truth (t px py pz qx qy qz qw)")
-    out = np.empty(d.shape[0], dtype=GROUNDTRUTH_DTYPE)
-    out["t_us"] = _seconds_to_us(path, d[:, 0])
-    for k, name in enumerate(GROUNDTRUTH_DTYPE.names[1:], start=1):
-        out[name] = d[:, k]
-    return out
+    return _timed_table(Path(path), "ground truth (t px py pz qx qy qz qw)", GROUNDTRUTH_DTYPE,
+                        GROUNDTRUTH_DTYPE.names[1:])
 
 
 def read_ecd_calib(path: str | Path) -> EcdCalib:
