@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from faithpilot.bench.flow_real import _calib, without_gyro_bias
+    from faithpilot.bench.flow_real import calib_from_spec, without_gyro_bias
     from faithpilot.event_io import read_any
     from faithpilot.replay import dataset_config
 
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         if imu.shape[0] < 2:
             raise ValueError(f"{args.recording}: no IMU samples to calibrate")
         imu = without_gyro_bias(imu, args.gyro_bias_dps)
-        calib, source = _calib(args.calib, extras.get("calib"))
+        calib, source = calib_from_spec(args.calib, extras.get("calib"))
         config, notes = dataset_config(load_config(args.config), calib, source, None)
     except (ValueError, OSError, ConfigError) as exc:
         print(f"faithpilot calibrate: {exc}", file=sys.stderr)

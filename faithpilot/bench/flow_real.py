@@ -213,7 +213,9 @@ def without_gyro_bias(imu: np.ndarray, spec: str | None) -> np.ndarray:
     return out
 
 
-def _calib(spec: str | None, recording_calib):
+def calib_from_spec(spec: str | None, recording_calib):
+    """--calib (a calib.txt path or 'fx,fy,cx,cy' px; None: the recording's own calib) -> (EcdCalib or None, its
+    source for the report)."""
     from faithpilot.event_io import EcdCalib, read_ecd_calib
 
     if spec is None:
@@ -237,7 +239,7 @@ def run_real(args: argparse.Namespace) -> int:
         if imu.shape[0] < 2:
             raise ValueError(f"{args.real}: no IMU samples, and the gyro is the truth here")
         imu = without_gyro_bias(imu, args.gyro_bias_dps)
-        calib, source = _calib(args.calib, extras.get("calib"))
+        calib, source = calib_from_spec(args.calib, extras.get("calib"))
         config, notes = dataset_config(load_config(args.config), calib, source, args.camera_from_imu)
         columns = {"this config": config}
         if args.against:
