@@ -211,7 +211,7 @@ def dataset_config(config: FaithpilotConfig, calib, calib_source: str | None,
     return config, notes
 
 
-def print_dataset(result: DatasetReplay, config: FaithpilotConfig, t0_us: int) -> None:
+def print_dataset(result: DatasetReplay, t0_us: int) -> None:
     """Every batch's decision, then the totals."""
     b = result.batches
     sides = result.foe_sides
@@ -303,7 +303,7 @@ def _run_dataset(args, path: Path, config: FaithpilotConfig) -> int:
     print(*notes, sep="\n")
     result = replay_dataset(events, imu, config, extras.get("mocap"))
     print(result.gyro_bias)
-    print_dataset(result, config, t0_us)
+    print_dataset(result, t0_us)
     if args.plot is not None:
         plot_dataset(result, config, t0_us, args.plot, f"faithpilot replay {path.name}")
         print(f"plot: {args.plot}")
