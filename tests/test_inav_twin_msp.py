@@ -303,9 +303,13 @@ def test_the_schedule_fits_the_serial_task_budget(rc_rate_hz, every):
     assert asked_per_s <= planned * 1.02, asked_per_s  # ticks run late, never early: at most the plan
     # A frame and a poll; a starved test process (CI shares its cores) may add the frames written meanwhile.
     assert service.max_backlog <= 4 and service.rx_overflows == 0 and service.lost == 0
-    waits_ms = sorted(c.waited_s * 1000 for c in commands if c.name == msp.MSP_SET_RAW_RC)
-    assert len(waits_ms) > 40
-    assert waits_ms[int(0.95 * len(waits_ms))] <= 10.5 and waits_ms[-1] < 20.0, waits_ms[-10:]
+    frames = [c for c in commands if c.name == msp.MSP_SET_RAW_RC]
+    assert len(frames) > 40
+    # Served in the first pass after it arrived: no request ahead of it in the ring (counted, so a starved twin thread
+    # that runs its pass late does not read as a frame waiting behind a poll), and never more than two passes late.
+    behind = [c.queued_behind for c in frames]
+    assert sum(b > 0 for b in behind) <= 0.05 * len(behind), behind
+    assert max(c.waited_s for c in frames) * 1000 < 20.0
 
 
 def test_the_configured_rates_must_fit_the_budget():

@@ -129,6 +129,8 @@ class ReceivedCommand:
     message: object
     #: MSP: from its arrival to the serial-task pass that processed it, s.
     waited_s: float = 0.0
+    #: MSP: requests already waiting in the RX ring when it arrived (each costs it one more pass).
+    queued_behind: int = 0
 
 
 #: iNav's serial task period (fc_tasks.c TASK_SERIAL, 100 Hz): one MSP command per port per pass (D2), s.
@@ -278,7 +280,7 @@ class InavTwin(PtyDevice):
         self.msp_task_period_s = msp_task_period_s
         self.rx_buffer_bytes = rx_buffer_bytes
         #: Complete requests in the RX ring, oldest first: (arrival s, frame, stream position of its end).
-        self._msp_waiting: deque[tuple[float, msp.MspFrame, int]] = deque()
+        self._msp_waiting: deque[tuple[float, msp.MspFrame, int, int]] = deque()
         self._bytes_in = 0  # bytes received, and read out of the ring by the serial task
         self._bytes_read = 0
         self.msp_service = MspService()
@@ -439,7 +441,7 @@ class InavTwin(PtyDevice):
                 self.commands.append(ReceivedCommand(t_mono_s, frame.cmd, frame))
                 continue  # not a request ('>' or '!'): iNav's parser skips it, no pass spent on it
             stats.arrived += 1
-            self._msp_waiting.append((t_mono_s, frame, self._bytes_in - decoder.buffered))
+            self._msp_waiting.append((t_mono_s, frame, self._bytes_in - decoder.buffered, len(self._msp_waiting)))
         if self.msp_task_period_s is None:
             while self.serial_pass():
                 pass
@@ -452,12 +454,12 @@ class InavTwin(PtyDevice):
         if not self._msp_waiting:
             self._bytes_read = self._bytes_in
             return False
-        arrived_s, frame, end = self._msp_waiting.popleft()
+        arrived_s, frame, end, queued_behind = self._msp_waiting.popleft()
         self._bytes_read = end
         stats = self.msp_service
         stats.served += 1
         stats.backlog = len(self._msp_waiting)
-        self.commands.append(ReceivedCommand(arrived_s, frame.cmd, frame, self._clock() - arrived_s))
+        self.commands.append(ReceivedCommand(arrived_s, frame.cmd, frame, self._clock() - arrived_s, queued_behind))
         self._answer_msp(frame)
         return True
 
