@@ -3,11 +3,16 @@
 One asyncio loop; one TaskGroup owns every task: a task per device (camera, TFMini, iNav link, CRSF receiver), the
 pipeline consuming event batches (a LatestQueue: the oldest batch is dropped and counted), a fixed-rate control loop
 calling `FlightCore.tick` and writing its command, the status line and the stop watcher; a decision that changes the
-mode has its frame written by the pipeline task at once (`FlightCore.act_on_decision`). The pipeline runs in a worker
-thread (numba releases the GIL) so the control loop ticks on time. It is loaded before any of those tasks starts:
-importing it and loading its kernels, even in a worker thread, starves the loop of the interpreter lock for 0.1-0.4 s
-at a time (measured; tests/test_mavlink_start.py), and with MAVLink that loop carries the pilot's pass-through. The
-override is released on every way out: normal stop, SIGTERM, an exception, KeyboardInterrupt.
+mode has its frame written by the pipeline task at once (`FlightCore.act_on_decision`).
+
+The pipeline runs where `pipeline.runner` says. "thread": in a worker thread of this process; numba releases the
+interpreter lock inside its kernels only, so the Python glue between the stages takes it from the control loop. It
+is loaded before any of those tasks starts: importing it and loading its kernels, even in a worker thread, starves
+the loop of the interpreter lock for 0.1-0.4 s at a time (measured; tests/test_mavlink_start.py), and with MAVLink
+that loop carries the pilot's pass-through. "process": in a worker process (faithpilot.pipeline_worker) fed through
+a shared-memory ring, its results read back by the pipeline task; nothing of the pipeline holds this process's lock,
+and a dead or hung worker is a stale pipeline to the failsafe. The override is released and the worker stopped on
+every way out: normal stop, SIGTERM, an exception, KeyboardInterrupt.
 
 Devices come from `build_devices(config)`; tests, benchmarks and the simulator pass their own `Devices` (twins, the
 fake USB backend) and may pass a clock, a pipeline function and a stop event.
@@ -36,6 +41,7 @@ from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.logs import configure_logging
 from faithpilot.pipeline.gyro_bias import GyroBiasEstimator
+from faithpilot.pipeline_worker import PipelineWorker, StreamPipeline, WorkerDied
 from faithpilot.queues import DROPS, LatestQueue, count_drop
 from faithpilot.sdnotify import Notifier
 
@@ -49,8 +55,13 @@ EXIT_DEVICE_MISSING = 3
 EXIT_FAILSAFE = 4
 EXIT_INTERRUPTED = 130
 
-#: Batches waiting for the pipeline; more means the pipeline is behind and the oldest is stale anyway.
+#: Batches waiting for the pipeline (queue or ring slots); more means the pipeline is behind and the oldest is stale
+#: anyway.
 BATCH_QUEUE_SIZE = 2
+#: Batches given to the worker process that are kept until their result returns (its latency, the recording); a
+#: result later than this many batches (over 200 ms: the failsafe has tripped) is counted as
+#: pipeline_worker.result_too_late.
+WORKER_BATCHES_KEPT = 16
 
 
 # ----- devices ------------------------------------------------------------------------------------------------------
@@ -166,11 +177,14 @@ def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray]
 
 def recorded_process(config: FaithpilotConfig, devices: Devices, recorder, **kwargs) -> "FlightProcess":
     """A FlightProcess whose core calls and pipeline batches go into `recorder` (faithpilot.recording.Recorder),
-    so `faithpilot replay` can re-run the flight. The pipeline is built here, on the caller's thread."""
+    so `faithpilot replay` can re-run the flight. The thread runner's pipeline is built here, on the caller's
+    thread; the process runner's batches are recorded as their results come back."""
     from faithpilot.recording import RecordingCore, recording_pipeline
 
-    pipeline = recording_pipeline(devices.pipeline or make_pipeline(config), recorder)
     core = RecordingCore(FlightCore(config.control, config.safety, config.drivers), recorder)
+    if config.pipeline.runner == "process":
+        return FlightProcess(config, devices, core=core, recorder=recorder, **kwargs)
+    pipeline = recording_pipeline(devices.pipeline or make_pipeline(config), recorder)
     return FlightProcess(config, devices, core=core, pipeline=pipeline, **kwargs)
 
 
@@ -256,9 +270,11 @@ class FlightProcess:
         notifier: Notifier | None = None,
         stats: FlightStats | None = None,
         frame_at_decision: bool = True,
+        recorder=None,
     ):
         """`frame_at_decision` False leaves a mode-changing decision's frame to the next tick (the benchmarks'
-        baseline, as before issue 15 item 3)."""
+        baseline, as before issue 15 item 3). With the process runner, `pipeline` is a picklable stand-in run in the
+        worker and `recorder` (faithpilot.recording.Recorder) records each batch as its result returns."""
         self.config = config
         self.devices = devices
         self.dry_run = dry_run
@@ -268,6 +284,10 @@ class FlightProcess:
         self.notifier = notifier or Notifier()
         self.stats = stats or FlightStats()
         self.frame_at_decision = frame_at_decision
+        self.recorder = recorder
+        #: The process runner's worker once started, and its batches by sequence number until their result returns.
+        self.worker: PipelineWorker | None = None
+        self._in_worker: dict[int, Batch] = {}
         #: The gyro's bias, gathered from the camera's IMU while telemetry says disarmed and the vehicle is still,
         #: subtracted before the samples are batched (a recording holds the samples the pipeline derotated with).
         self.gyro_bias = GyroBiasEstimator(config.pipeline.gyro_bias)
@@ -299,7 +319,12 @@ class FlightProcess:
             self.gyro_bias.update(imu)
             imu = self.gyro_bias.correct(imu)
         for batch in self.batcher.push(events, imu, now):
-            self.batches.offer(batch)
+            if self.worker is None:
+                self.batches.offer(batch)
+                continue
+            self._in_worker[self.worker.submit(batch.events, batch.imu, batch.stream)] = batch
+            if len(self._in_worker) > WORKER_BATCHES_KEPT:
+                del self._in_worker[next(iter(self._in_worker))]
 
     def _on_range(self, distance_m: float | None, t_us: int) -> None:
         self.core.observe_range(t_us, distance_m)
@@ -307,34 +332,56 @@ class FlightProcess:
 
     # ----- tasks ------------------------------------------------------------------------------------------------
     async def _pipeline_task(self, pipeline: Callable[[np.ndarray, np.ndarray], Any]) -> None:
+        """The thread runner: each batch through the pipeline in a worker thread."""
         loop = asyncio.get_running_loop()
+        run = StreamPipeline(pipeline)  # the camera's clock restarted or it reconnected: new time maps too
         with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pipeline") as executor:
-            stream = 0
             while True:
                 batch = await self.batches.get()
                 self.batches.task_done()
-                if batch.stream != stream:  # the camera's clock restarted or it reconnected: new time maps too
-                    stream = batch.stream
+                if run.restarts(batch.stream):
                     self.stats.count("camera_stream_restarts")
-                    reset = getattr(pipeline, "reset", None)  # stand-ins and recording wrappers may have none
-                    if reset is not None:
-                        await loop.run_in_executor(executor, reset, f"camera stream {stream}")
                 try:
-                    result = await loop.run_in_executor(executor, pipeline, batch.events, batch.imu)
+                    result = await loop.run_in_executor(executor, run, batch.events, batch.imu, batch.stream)
                 except Exception as exc:  # a bad batch must not end the flight; lasting failure trips pipeline_stale
                     count_drop("pipeline", type(exc).__name__)
                     log.error("pipeline_failed", error=repr(exc), events=len(batch.events), exc_info=exc)
                     continue
-                now = self.clock.now_us()
-                self.core.observe_decision(now, result.decision)
-                self.stats.count("batches")
-                self.stats.pipeline_latency_us.append(now - batch.last_event_host_us)
-                self._pending_latency.append((batch.last_event_host_us, now))
-                command = self.core.act_on_decision(now) if self.frame_at_decision else None
-                if command is not None:  # the mode changed: its frame goes out now, in this loop pass
-                    await self._apply(command)
-                    self.stats.count("rc_frames_at_decision")
-                    self._close_latency(self.clock.now_us())
+                await self._on_result(batch, result)
+
+    async def _worker_task(self, worker: PipelineWorker) -> None:
+        """The process runner: each result the worker sends back, with its batch (submitted by `_on_camera`)."""
+        while True:
+            try:
+                result = await worker.next_result()
+            except WorkerDied as exc:  # fly on: without decisions the pipeline-freshness failsafe trips
+                count_drop("pipeline_worker", "died")
+                log.error("pipeline_worker_died", error=str(exc))
+                await asyncio.get_running_loop().create_future()
+            if result.stream_restarted:
+                self.stats.count("camera_stream_restarts")
+            batch = self._in_worker.pop(result.seq, None)
+            if batch is None:
+                count_drop("pipeline_worker", "result_too_late")
+            elif result.error is None:  # an error was counted and logged by the worker
+                await self._on_result(batch, result)
+
+    async def _on_result(self, batch: Batch, result) -> None:
+        """A batch's result reaches the core; a decision that changes the mode has its frame sent at once."""
+        now = self.clock.now_us()
+        if self.recorder is not None:  # recorded as recording_pipeline records the thread runner's batches
+            from faithpilot.recording import recording_pipeline
+
+            recording_pipeline(lambda *_: result, self.recorder)(batch.events, batch.imu)
+        self.core.observe_decision(now, result.decision)
+        self.stats.count("batches")
+        self.stats.pipeline_latency_us.append(now - batch.last_event_host_us)
+        self._pending_latency.append((batch.last_event_host_us, now))
+        command = self.core.act_on_decision(now) if self.frame_at_decision else None
+        if command is not None:  # the mode changed: its frame goes out now, in this loop pass
+            await self._apply(command)
+            self.stats.count("rc_frames_at_decision")
+            self._close_latency(self.clock.now_us())
 
     async def _control_task(self) -> None:
         period_us = round(1e6 / self.config.control.rate_hz)
@@ -401,7 +448,8 @@ class FlightProcess:
                 "status",
                 mode=self.core.mode.value,
                 rates=rates,
-                queue_depth={self.batches.name: self.batches.qsize()},
+                queue_depth=({"pipeline_ring": self.worker.ring.depth()} if self.worker is not None
+                             else {self.batches.name: self.batches.qsize()}),
                 drops=dict(DROPS),
                 pipeline_latency=_summary_us(s.pipeline_latency_us),
                 tick_lateness=_summary_us(s.tick_lateness_us),
@@ -437,6 +485,19 @@ class FlightProcess:
             raise
         raise DeviceLost(name, "its driver stopped")
 
+    async def _worker_ready(self, stop: asyncio.Event) -> None:
+        """Wait for the worker process to load its pipeline, or for a stop request (then _Stop)."""
+        ready = asyncio.ensure_future(self.worker.ready())
+        stopped = asyncio.ensure_future(stop.wait())
+        try:
+            await asyncio.wait({ready, stopped}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopped.cancel()
+            ready.cancel()
+        if not ready.done() or ready.cancelled():
+            raise _Stop
+        ready.result()  # WorkerDied if it ended while loading
+
     async def run(self, stop: asyncio.Event | None = None) -> int:
         """Fly until `stop` is set, SIGTERM, or an error. Returns the process exit code."""
         stop = stop or asyncio.Event()
@@ -451,12 +512,16 @@ class FlightProcess:
         d = self.devices
         code = EXIT_ERROR
         try:
-            # Loaded while no device task runs yet (see the module docstring); the loop still serves the signals.
-            pipeline = self.pipeline or await loop.run_in_executor(None, make_pipeline, self.config)
+            if self.config.pipeline.runner == "process":
+                self.worker = PipelineWorker(self.config, self.pipeline, slots=BATCH_QUEUE_SIZE)
+                await self._worker_ready(stop)
+            else:
+                # Loaded while no device task runs yet (see the module docstring); the loop still serves the signals.
+                pipeline = self.pipeline or await loop.run_in_executor(None, make_pipeline, self.config)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._stop_watcher(stop))
                 tg.create_task(self._control_task())
-                tg.create_task(self._pipeline_task(pipeline))
+                tg.create_task(self._pipeline_task(pipeline) if self.worker is None else self._worker_task(self.worker))
                 tg.create_task(self._status_task())
                 tg.create_task(self._device("camera", d.camera.run(self._on_camera)))
                 tg.create_task(self._device("rangefinder", d.rangefinder.run(self._on_range)))
@@ -478,6 +543,8 @@ class FlightProcess:
         finally:
             # Every way out passes here, cancellation and KeyboardInterrupt included.
             await asyncio.shield(self._release("exit"))
+            if self.worker is not None:
+                self.worker.close()
             self.notifier.stopping()
             for signum in handled:
                 loop.remove_signal_handler(signum)

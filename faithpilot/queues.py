@@ -10,6 +10,8 @@ import asyncio
 from collections import Counter
 from typing import Generic, TypeVar
 
+import numpy as np
+
 T = TypeVar("T")
 
 #: Process-wide drop counters, keyed "queue_name" or "source.reason"; read by the status log line.
@@ -38,3 +40,13 @@ class LatestQueue(asyncio.Queue, Generic[T]):
 def count_drop(source: str, reason: str, n: int = 1) -> None:
     """Record `n` dropped items of `source` for `reason` (a malformed frame, a torn packet, ...)."""
     DROPS[f"{source}.{reason}"] += n
+
+
+def shed_events(events: np.ndarray, max_events: int) -> np.ndarray:
+    """Load shedding: a batch of more than max_events keeps exactly max_events, an even stride through it (in time
+    order, deterministic); the others are counted as pipeline.events_shed. (Here, not in the pipeline, so that the
+    process runner's ring applies it without loading the pipeline.)"""
+    if events.size <= max_events:
+        return events
+    count_drop("pipeline", "events_shed", events.size - max_events)
+    return events[np.arange(max_events) * events.size // max_events]

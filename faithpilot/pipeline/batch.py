@@ -29,7 +29,7 @@ from faithpilot.pipeline.noise import NoiseState, filter_noise
 from faithpilot.pipeline.obstacles import Obstacle, detect_obstacles, fit_priority_expansion, join_silhouettes
 from faithpilot.pipeline.settings import PipelineSettings
 from faithpilot.pipeline.ttc import time_to_contact
-from faithpilot.queues import count_drop
+from faithpilot.queues import shed_events
 
 log = structlog.get_logger()
 
@@ -155,15 +155,6 @@ class _StageClock:
     def finish(self) -> dict[str, float]:
         self.times["total"] = self.last - self.start
         return self.times
-
-
-def shed_events(events: np.ndarray, max_events: int) -> np.ndarray:
-    """Load shedding: a batch of more than max_events keeps exactly max_events, an even stride through it (in time
-    order, deterministic); the others are counted as pipeline.events_shed."""
-    if events.size <= max_events:
-        return events
-    count_drop("pipeline", "events_shed", events.size - max_events)
-    return events[np.arange(max_events) * events.size // max_events]
 
 
 def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, settings: PipelineSettings) -> BatchResult:

@@ -287,8 +287,12 @@ class DecisionSettings(Section):
 class PipelineSettings(Section):
     #: Time slice of events per batch, ms.
     batch_ms: float = Field(20.0, ge=10.0, le=50.0)
+    #: Where the pipeline runs: "thread" (a worker thread of the flight process; its Python glue holds the
+    #: interpreter lock the control loop needs) or "process" (a worker process fed through a shared-memory ring,
+    #: faithpilot.pipeline_worker).
+    runner: Literal["thread", "process"] = "thread"
     #: Load shedding, events per batch: a batch of more keeps an even stride of exactly this many
-    #: (pipeline.batch.shed_events, counted as pipeline.events_shed), so that its cost is bounded whatever the rate.
+    #: (faithpilot.queues.shed_events, counted as pipeline.events_shed), so that its cost is bounded whatever the rate.
     max_events_per_batch: int = Field(40_000, ge=1_000, le=10_000_000)
     #: An event this much older than the newest one seen means the camera's clock restarted (a replug), ms.
     timestamp_reset_ms: float = Field(50.0, ge=1.0, le=10_000.0)
