@@ -62,11 +62,12 @@ def faithpilot(*args, timeout_s=600):  # a hang guard: a loaded machine takes mi
                           timeout=timeout_s)
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
+@pytest.fixture(scope="module", params=["thread", "process"])
+def recorded(tmp_path_factory, request):
+    """A recorded flight with each pipeline.runner (the process runner records each batch as its result returns)."""
     folder = tmp_path_factory.mktemp("record")
     config = folder / "bench.toml"
-    config.write_text(CONFIG_TOML)
+    config.write_text(CONFIG_TOML + f'[pipeline]\nrunner = "{request.param}"\n')
     path = folder / "flight.npz"
     run = faithpilot("run", "--config", str(config), "--devices", "test_app_record:approach_devices",
                      "--duration-s", str(FLIGHT_S), "--record", str(path))
