@@ -37,6 +37,55 @@ def test_blur_of_a_step_is_the_gaussian_cdf_in_linear_irradiance():
     assert row[0] == pytest.approx(0.2) and row[-1] == pytest.approx(0.8)
 
 
+def _per_pixel_blur(log_frame, width, height, sigma_px):
+    """The blur as one loop per output pixel: each sum from 0.0 in kernel order, borders clamped."""
+    r = max(1, math.ceil(3.0 * sigma_px))
+    k = [math.exp(-0.5 * (i / sigma_px) ** 2) for i in range(-r, r + 1)]
+    total = 0.0
+    for w in k:
+        total += w
+    k = [w / total for w in k]
+    linear = [math.exp(v) for v in log_frame]
+    along_y = [0.0] * (width * height)
+    for x in range(width):
+        for y in range(height):
+            acc = 0.0
+            for j in range(-r, r + 1):
+                acc += k[j + r] * linear[x * height + min(max(y + j, 0), height - 1)]
+            along_y[x * height + y] = acc
+    out = np.empty(width * height)
+    for x in range(width):
+        for y in range(height):
+            acc = 0.0
+            for j in range(-r, r + 1):
+                acc += k[j + r] * along_y[min(max(x + j, 0), width - 1) * height + y]
+            out[x * height + y] = math.log(acc)
+    return out
+
+
+@pytest.mark.parametrize("width, height, sigma_px", [(W, H, 1.3), (W, H, 5.0), (7, 5, 1.3), (12, 9, 2.0)])
+def test_blur_is_the_per_pixel_sum_to_the_bit(width, height, sigma_px):
+    # flat patches (a repeated value reuses its exp and log), noise, and frames narrower than the kernel
+    rng = np.random.default_rng(3)
+    log_frame = np.where(rng.random(width * height) < 0.5, math.log(0.3), rng.normal(-1.0, 0.5, width * height))
+    out = np.empty_like(log_frame)
+    blur_log_frame(log_frame, width, height, sigma_px, out)
+    assert out.tobytes() == _per_pixel_blur(log_frame, width, height, sigma_px).tobytes()
+
+
+def test_photoreceptor_is_the_per_pixel_formula_to_the_bit():
+    rng = np.random.default_rng(4)
+    target = np.where(rng.random(W * H) < 0.5, math.log(0.3), rng.normal(-1.0, 1.0, W * H))
+    target[:10] = 0.5  # brighter than 1: the cutoff is capped
+    target[10:20] = -6.0  # below the floor
+    pixels = PixelArray(W, H, settings(photoreceptor_cutoff_hz=300.0), np.random.default_rng(0))
+    pixels.reset(0, flat(-1.0))
+    pixels.step(700, target)
+    f = [300.0 * min(max(math.exp(v), 0.01), 1.0) for v in target]
+    expected = [v + (-1.0 - v) * math.exp(-2.0 * math.pi * fi * 700e-6) for v, fi in zip(target, f)]
+    assert pixels._level.tobytes() == np.array(expected).tobytes()
+
+
 def test_photoreceptor_follows_a_step_with_its_intensity_scaled_cutoff():
     cutoff_hz = 100.0
     for irradiance in (1.0, 0.25):

@@ -46,32 +46,76 @@ def _gaussian_kernel(sigma_px):
 
 
 @njit
+def _exp_into(values, out):
+    """out[i] = exp(values[i]), reusing the last result while the value repeats (a flat area repeats it along a
+    column; the same number in gives the same number out, so the result is that of one exp per element)."""
+    last_v, last_e = math.nan, math.nan
+    for i in range(values.shape[0]):
+        v = values[i]
+        if v != last_v:
+            last_v, last_e = v, math.exp(v)
+        out[i] = last_e
+
+
+@njit(inline="always")
+def _add_scaled(acc, weight, values):
+    for i in range(acc.shape[0]):
+        acc[i] += weight * values[i]
+
+
+@njit
 def blur_log_frame(log_frame, width, height, sigma_px, out):
-    """The log of the Gaussian-blurred linear irradiance (separable, borders clamped); flat [x*height + y]."""
+    """The log of the Gaussian-blurred linear irradiance (separable, borders clamped); flat [x*height + y].
+
+    Each output is the kernel-weighted sum of its 2r+1 neighbours added in kernel order from 0.0, as a loop per
+    pixel would add them; the taps are accumulated over whole columns so the loops vectorise."""
     k = _gaussian_kernel(sigma_px)
     r = (k.shape[0] - 1) // 2
-    linear = np.exp(log_frame)
+    linear = np.empty(width * height)
+    _exp_into(log_frame, linear)
     along_y = np.empty_like(linear)
+    # y in [lo, hi) reads no clamped neighbour
+    lo = min(r, height)
+    hi = max(height - r, lo)
     for x in range(width):
+        col = linear[x * height:(x + 1) * height]
+        dst = along_y[x * height:(x + 1) * height]
+        inner = dst[lo:hi]
+        inner[:] = 0.0
+        for j in range(2 * r + 1):
+            _add_scaled(inner, k[j], col[lo - r + j:hi - r + j])
         for y in range(height):
+            if lo <= y < hi:
+                continue
             acc = 0.0
             for j in range(-r, r + 1):
-                acc += k[j + r] * linear[x * height + min(max(y + j, 0), height - 1)]
-            along_y[x * height + y] = acc
+                acc += k[j + r] * col[min(max(y + j, 0), height - 1)]
+            dst[y] = acc
+    row = np.empty(height)
     for x in range(width):
+        row[:] = 0.0
+        for j in range(2 * r + 1):
+            src = min(max(x + j - r, 0), width - 1) * height
+            _add_scaled(row, k[j], along_y[src:src + height])
+        last_a, last_l = math.nan, math.nan
         for y in range(height):
-            acc = 0.0
-            for j in range(-r, r + 1):
-                acc += k[j + r] * along_y[min(max(x + j, 0), width - 1) * height + y]
-            out[x * height + y] = math.log(acc)
+            a = row[y]
+            if a != last_a:
+                last_a, last_l = a, math.log(a)
+            out[x * height + y] = last_l
 
 
 @njit
 def _photoreceptor(lp, l1, dt_s, cutoff_hz, out):
     """lp after dt_s of a first-order low-pass toward l1 whose cutoff is cutoff_hz * irradiance (capped at 1)."""
+    last_l, last_f, decay = math.nan, math.nan, math.nan
     for i in range(lp.shape[0]):
-        f = cutoff_hz * min(max(math.exp(l1[i]), _MIN_CUTOFF_FRACTION), 1.0)
-        out[i] = l1[i] + (lp[i] - l1[i]) * math.exp(-2.0 * math.pi * f * dt_s)
+        if l1[i] != last_l:  # a flat area repeats both exps' arguments
+            last_l = l1[i]
+            f = cutoff_hz * min(max(math.exp(l1[i]), _MIN_CUTOFF_FRACTION), 1.0)
+            if f != last_f:
+                last_f, decay = f, math.exp(-2.0 * math.pi * f * dt_s)
+        out[i] = l1[i] + (lp[i] - l1[i]) * decay
 
 
 @njit

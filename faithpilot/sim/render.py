@@ -220,9 +220,13 @@ def _refine_pass(sub_rays, n_sub, width, height, r_wc, t_wc, cyl, cyl_tex, pln, 
                 out[p] = coarse[p]
                 continue
             acc = 0.0
+            last_v, last_e = math.nan, math.nan
             for k in range(p * n_sub, (p + 1) * n_sub):
                 dx, dy, dz = _world_dir(r_wc, sub_rays, k)
-                acc += math.exp(_trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, lattice, frame, log_sky)[0])
+                v = _trace(ox, oy, oz, dx, dy, dz, cyl, cyl_tex, pln, pln_tex, lattice, frame, log_sky)[0]
+                if v != last_v:  # sub-rays on one flat patch repeat the value: its exp once
+                    last_v, last_e = v, math.exp(v)
+                acc += last_e
             out[p] = math.log(acc / n_sub)
 
 
