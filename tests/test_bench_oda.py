@@ -96,6 +96,11 @@ def test_rendered_stretch_is_scored_and_cached(oda_data, tmp_path):
     true_az, _ = course_angles_deg(replay.true_foe_px[:, 0], replay.true_foe_px[:, 1], CAMERA)
     assert true_az[0] > 6.0 and true_az[-1] < -2.0 and np.all(np.diff(true_az) < 0)
     assert score.horizontal[2] < 15.0
+    # With a flow window the stages see earlier batches' vectors again; the schedule still takes each vector once,
+    # so its estimates are those of the same flow without the window.
+    windowed = FaithpilotConfig.model_validate({"pipeline": {"flow_window_ms": 100.0}})
+    windowed_scores, _ = score_replay(events, trial_imu(trial, "render", mocap, 2.5, seed=1), mocap, windowed)
+    assert windowed_scores["5 Hz"].horizontal == scores["5 Hz"].horizontal
 
 
 def test_windowed_foe_estimates_once_per_window_on_all_its_flow():

@@ -202,7 +202,16 @@ def score_replay(events: np.ndarray, imu: np.ndarray, mocap, config, min_speed_m
     from faithpilot.replay import replay_dataset
 
     flows: list[np.ndarray] = []
-    replay = replay_dataset(events, imu, config, mocap, on_batch=lambda i, result: flows.append(result.flow_derotated))
+    newest_us = [np.iinfo(np.int64).min]
+
+    def keep_new_vectors(_index: int, result) -> None:
+        # With pipeline.flow_window_ms the stages see earlier batches' vectors too: the schedule takes each once.
+        flow = result.flow_derotated
+        flows.append(flow[flow["t_us"] > newest_us[0]])
+        if flow.size:
+            newest_us[0] = max(newest_us[0], int(flow["t_us"].max()))
+
+    replay = replay_dataset(events, imu, config, mocap, on_batch=keep_new_vectors)
     t_s = np.clip((replay.batches["t_us"] - mocap.t0_us) * 1e-6, 0.0, mocap.duration_s)
     speed = np.linalg.norm(mocap.states(t_s).velocity_mps, axis=1)
     camera = CameraModel.from_settings(config.camera)
