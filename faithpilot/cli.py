@@ -21,6 +21,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "decode"): ("faithpilot.bench.decode", "DVS240 USB decode throughput"),
     ("bench", "oda"): ("faithpilot.bench.oda", "FOE course error on the ODA trials rendered along their mocap flights"),
     ("bench", "latency"): ("faithpilot.bench.latency", "event-to-RC-frame latency of the flight process"),
+    ("bench", "soak"): ("faithpilot.bench.soak", "the flight process for minutes beside busy processes: tick lateness, RC gaps, failsafes"),
     ("bench", "rc"): ("faithpilot.bench.rc", "RC round trip through the simulated iNav over a pseudo-terminal"),
     ("bench", "sim-vs-real"): ("faithpilot.bench.sim_vs_real", "the simulator's pixels beside a real DAVIS240C recording of the same scene and motion"),
     ("bench", "switch"): ("faithpilot.bench.switch", "pilot's switch off -> last override frame, MSP: status poll vs receiver tap"),

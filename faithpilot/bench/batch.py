@@ -9,12 +9,15 @@ The events come from the analytic approach to a pole before a wall (`faithpilot.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
 
 from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
+from faithpilot.bench.reference import reference_line
 from faithpilot.camera import CameraModel
 from faithpilot.config import load_config
 
@@ -61,6 +64,57 @@ def _time_batches(events, imu, config, args, batch_us):
             sizes.append((result.events_in, result.events_kept, result.flow.size, int((result.labels >= 0).sum()),
                           len(result.obstacles)))
     return rows, np.array(sizes), np.array(cpu_s), result
+
+
+@contextmanager
+def _kernel_clock():
+    """Every numba kernel the pipeline's Python code calls (the dispatchers in faithpilot.pipeline modules' globals)
+    timed while inside: yields a one-item list accumulating those seconds of the thread's CPU time (CPU, not wall:
+    on a shared machine the wall clock also counts other processes' turns). The kernels are compiled with
+    nogil=True, so that is the time the pipeline thread lets go of the interpreter lock; the rest of a batch (the
+    Python glue between the kernels, numpy calls and numba's argument dispatch included) holds it. Use it after
+    the kernels are compiled: a kernel compiled meanwhile would see the wrappers."""
+    from numba.core.dispatcher import Dispatcher
+
+    inside_s = [0.0]
+
+    def timed(kernel):
+        def call(*args, **kwargs):
+            t0 = time.thread_time()
+            try:
+                return kernel(*args, **kwargs)
+            finally:
+                inside_s[0] += time.thread_time() - t0
+        return call
+
+    patched = [(module, name, value) for module_name, module in list(sys.modules.items())
+               if module_name.startswith("faithpilot.pipeline") and module is not None
+               for name, value in vars(module).items() if isinstance(value, Dispatcher)]
+    try:
+        for module, name, kernel in patched:
+            setattr(module, name, timed(kernel))
+        yield inside_s
+    finally:
+        for module, name, kernel in patched:
+            setattr(module, name, kernel)
+
+
+def _lock_split(events, imu, config, args, batch_us) -> tuple[float, float]:
+    """Median per timed batch of (CPU ms, CPU ms inside numba kernels, i.e. without the interpreter lock)."""
+    from faithpilot.pipeline.batch import PipelineState, run_batch
+
+    state = PipelineState.create(config.pipeline, config.camera)
+    totals, kernels = [], []
+    with _kernel_clock() as inside_s:
+        for i, (t, batch) in enumerate(batches(events, 0, (args.warmup + args.batches) * batch_us, batch_us)):
+            imu_batch = imu[(imu["t_us"] >= t - 50_000) & (imu["t_us"] < t + batch_us)]
+            inside_s[0] = 0.0
+            t0 = time.thread_time()
+            run_batch(batch, imu_batch, state, config.pipeline)
+            if i >= args.warmup:
+                totals.append(time.thread_time() - t0)
+                kernels.append(inside_s[0])
+    return float(np.median(totals) * 1e3), float(np.median(kernels) * 1e3)
 
 
 def _with_backend(config, backend):
@@ -132,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'total CPU':<12} {np.median(cpu_ms):>10.3f} {cpu_ms.max():>10.3f} {np.median(other_cpu_ms):>10.3f} "
           f"{other_cpu_ms.max():>10.3f}")
     _dbscan_comparison(result, config, camera)
+    cpu_ms, kernel_ms = _lock_split(events, imu, config, args, batch_us)
+    print(f"interpreter lock ({backend}, CPU, median per batch): held {cpu_ms - kernel_ms:.2f} ms of {cpu_ms:.2f} ms "
+          f"({(cpu_ms - kernel_ms) / cpu_ms:.0%}: the Python glue, numpy calls included), released "
+          f"{kernel_ms:.2f} ms inside numba kernels")
+    print(reference_line())
     total_ms = float(np.median([r["total"] for r in rows]) * 1e3)
     verdict = "met" if total_ms <= TARGET_TOTAL_MS else "NOT met"
     print(f"target: total <= {TARGET_TOTAL_MS:g} ms per batch (wall, median, {backend}): {verdict} ({total_ms:.2f} ms)")

@@ -16,6 +16,7 @@ import asyncio
 import numpy as np
 
 from faithpilot.app import FlightStats
+from faithpilot.bench.reference import reference_line
 from faithpilot.config import FaithpilotConfig, load_config
 from faithpilot.control.state_machine import Mode
 from faithpilot.queues import DROPS
@@ -66,6 +67,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pass-s", type=float, default=3.5,
                         help="the pole approach restarts this often, s (each pass decides one avoidance)")
     parser.add_argument("--config", default=None, help="config file (e.g. with pipeline.batch_ms = 10); default: built-in")
+    add_runner_argument(parser)
+
+
+def add_runner_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runner", choices=("thread", "process"), default=None,
+                        help="pipeline.runner for this run (default: the config's)")
+
+
+def with_runner(config: FaithpilotConfig, runner: str | None) -> FaithpilotConfig:
+    """The config with pipeline.runner set to `runner` (unchanged for None)."""
+    if runner is None:
+        return config
+    return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": runner})})
 
 
 def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: float, frame_at_decision: bool) -> dict:
@@ -120,10 +134,12 @@ def run(args) -> int:
     from faithpilot.logs import configure_logging
 
     configure_logging("console", "warning")
-    config = load_config(args.config)
+    config = with_runner(load_config(args.config), args.runner)
     period_us = 1e6 / config.control.rate_hz
     total_s = args.warmup_s + args.seconds
-    print(f"generating and encoding {total_s:g} s of a {args.rate / 1e6:.2f} M events/s stream ...", flush=True)
+    print(f"generating and encoding {total_s:g} s of a {args.rate / 1e6:.2f} M events/s stream; pipeline.runner "
+          f"{config.pipeline.runner} ...", flush=True)
+    print(reference_line(), flush=True)
     events, imu = dense_stream(config, args.rate, total_s + 0.5, pass_s=args.pass_s)
     flights = {}
     for name, at_decision in (("at the tick (before)", False), ("at once (now)", True)):
@@ -141,4 +157,5 @@ def run(args) -> int:
           f"so a decision left to the tick waits up to one period for its frame; batch_ms = "
           f"{config.pipeline.batch_ms:g}. The authors' ROS node published at 5 Hz (200 ms); iNav drops an MSP "
           "override after 200 ms without frames.")
+    print(reference_line("after the flights"))
     return 0

@@ -120,13 +120,14 @@ class TwinRig:
         if self.crsf is not None:
             self.crsf.set_frame(frame)
 
-    def rc_commands(self) -> list[tuple[float, tuple[int, ...]]]:
+    def rc_commands(self, commands=None) -> list[tuple[float, tuple[int, ...]]]:
         """(monotonic s, wire-order µs) of every RC frame the simulated iNav received (MSP_SET_RAW_RC or
-        RC_CHANNELS_OVERRIDE)."""
+        RC_CHANNELS_OVERRIDE), or of those among `commands` (some of its record)."""
+        commands = list(self.inav.commands) if commands is None else commands
         if self.backend == "msp":
-            return [(c.t_s, _u16_le(c.message.payload)) for c in list(self.inav.commands) if c.name == MSP_SET_RAW_RC]
+            return [(c.t_s, _u16_le(c.message.payload)) for c in commands if c.name == MSP_SET_RAW_RC]
         return [(c.t_s, tuple(getattr(c.message, f"chan{i}_raw") for i in range(1, 9)))
-                for c in list(self.inav.commands) if c.name == "RC_CHANNELS_OVERRIDE"]
+                for c in commands if c.name == "RC_CHANNELS_OVERRIDE"]
 
     def close(self) -> None:
         self.feeder.stop()
