@@ -18,13 +18,14 @@ the flight process's, so the status line shows them all.
 A dead or hung worker sends no more results: the flight process logs it (`pipeline_worker_died`, counted as
 pipeline_worker.died) and flies on, and the pipeline-freshness failsafe trips as for a stalled pipeline thread. The
 worker ends when the flight process closes its doorbell (or dies: the doorbell then reads EOF); `close()` waits
-for it, then terminates and kills it, within about 2 s (the unit's TimeoutStopSec is 5 s).
+for it, then terminates and kills it, within about 3 s (the unit's TimeoutStopSec is 5 s).
 """
 
 from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import pickle
 import signal
 import socket
@@ -45,7 +46,7 @@ log = structlog.get_logger()
 #: IMU samples a ring slot holds (the derotation's gyro window plus a batch, at up to 8 kHz, fit many times over).
 MAX_IMU_PER_BATCH = 4096
 #: How long `close()` waits for the worker to end on its own, then after SIGTERM, s.
-STOP_WAIT_S = 0.7
+STOP_WAIT_S = 1.0
 
 _HEADER = 2  # int64 words: batches written, next sequence number the consumer reads
 _SLOT_HEADER = 4  # int64 words: committed sequence number (-1 while written), events, IMU samples, camera stream
@@ -209,6 +210,11 @@ def _worker_main(config, spec: RingSpec, doorbell: socket.socket, results: socke
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the flight process decides
     configure_logging(config.logging.format, config.logging.level)
     log.info("pipeline_worker_started", pid=multiprocessing.current_process().pid)
+    if config.pipeline.worker_niceness:
+        try:
+            os.nice(config.pipeline.worker_niceness)
+        except OSError as exc:  # a seccomp filter without setpriority (the unit's): the worker runs at the same nice
+            log.warning("pipeline_worker_nice_refused", niceness=config.pipeline.worker_niceness, error=repr(exc))
     ring = BatchRing.attach(spec)
     run = StreamPipeline(pipeline or make_pipeline(config))
     try:

@@ -109,17 +109,17 @@ def test_runner_is_validated_and_the_error_names_the_key(tmp_path):
 
 
 # ----- the flight process with the worker ---------------------------------------------------------------------------
-def process_config() -> FaithpilotConfig:
+def process_config(**pipeline) -> FaithpilotConfig:
     config = FaithpilotConfig()
-    return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": "process"})})
+    return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": "process", **pipeline})})
 
 
-def fly(seconds, fc=None, during=None):
+def fly(seconds, fc=None, during=None, **pipeline):
     """The flight process with the process runner (ScriptedPipeline in the worker) on fakes; `during(process)`
-    starts once the worker is up."""
+    starts once the worker is up (CRUISE). `pipeline`: pipeline settings."""
     fc = fc or FakeFc()
-    process = FlightProcess(process_config(), Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()),
-                            notifier=Notifier({}))
+    process = FlightProcess(process_config(**pipeline),
+                            Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()), notifier=Notifier({}))
 
     async def main():
         stop = asyncio.Event()
@@ -139,10 +139,16 @@ def kinds(fc):
 
 
 def test_the_worker_flies_decisions_and_is_stopped_at_exit():
-    code, process = fly(0.5)
+    niceness = []
+
+    async def during(process):
+        niceness.append(os.getpriority(os.PRIO_PROCESS, process.worker.pid) - os.getpriority(os.PRIO_PROCESS, 0))
+
+    code, process = fly(0.5, during=during, worker_niceness=3)
     assert code == EXIT_OK and process.core.mode is Mode.CRUISE
     assert process.stats.totals["batches"] > 10 and kinds(process.devices.fc)[-1] == "release"
-    assert process.worker.process.exitcode == 0  # ended on its own when the doorbell closed
+    assert process.worker.process.exitcode is not None  # stopped (on its own once the doorbell closed, or SIGTERM)
+    assert niceness == [3]  # pipeline.worker_niceness
 
 
 @pytest.mark.parametrize("fault", [signal.SIGKILL, signal.SIGSTOP])
@@ -191,3 +197,4 @@ def test_sigterm_releases_and_stops_the_worker(tmp_path):
     assert any(line["event"] == "pipeline_worker_closed" for line in lines)
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+

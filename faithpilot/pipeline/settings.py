@@ -291,6 +291,10 @@ class PipelineSettings(Section):
     #: interpreter lock the control loop needs) or "process" (a worker process fed through a shared-memory ring,
     #: faithpilot.pipeline_worker).
     runner: Literal["thread", "process"] = "thread"
+    #: Process runner: the worker process raises its niceness by this much at start, so that on a busy core the
+    #: control loop gets the CPU before the pipeline (a thread cannot be told apart this way by the unit's Nice=).
+    #: 0 = the flight process's niceness.
+    worker_niceness: int = Field(0, ge=0, le=19)
     #: Load shedding, events per batch: a batch of more keeps an even stride of exactly this many
     #: (faithpilot.queues.shed_events, counted as pipeline.events_shed), so that its cost is bounded whatever the rate.
     max_events_per_batch: int = Field(40_000, ge=1_000, le=10_000_000)
