@@ -198,3 +198,21 @@ def test_sigterm_releases_and_stops_the_worker(tmp_path):
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
 
+
+
+def test_cancellation_releases_and_stops_the_worker():
+    fc = FakeFc()
+    process = FlightProcess(process_config(), Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()),
+                            notifier=Notifier({}))
+
+    async def main():
+        task = asyncio.create_task(process.run())
+        while process.core.mode is not Mode.CRUISE:
+            await asyncio.sleep(0.02)
+        task.cancel()  # what asyncio.run does on KeyboardInterrupt
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    assert "rc" in kinds(fc) and kinds(fc)[-1] == "release"
+    assert process.worker.process.exitcode is not None
