@@ -46,6 +46,17 @@ FLOW_DTYPE = np.dtype(
 )
 
 
+def concat_records(parts, dtype: np.dtype) -> np.ndarray:
+    """np.concatenate of structured arrays of one dtype, byte for byte: numpy promotes the fields of every part
+    and copies a packed dtype field by field, about ten times slower on the simulator's small per-step arrays."""
+    if not parts:
+        return np.zeros(0, dtype=dtype)
+    for part in parts:
+        if part.dtype != dtype:
+            raise TypeError(f"concat_records: a part of dtype {part.dtype}, expected {dtype}")
+    return np.concatenate([np.ascontiguousarray(part).view(np.uint8) for part in parts]).view(dtype)
+
+
 def empty_events(n: int = 0) -> np.ndarray:
     return np.zeros(n, dtype=EVENT_DTYPE)
 

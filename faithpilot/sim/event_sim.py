@@ -27,7 +27,7 @@ from faithpilot.sim.pixel_model import PixelArray
 from faithpilot.sim.scene import Scene
 from faithpilot.sim.settings import EventSimSettings
 from faithpilot.sim.trajectory import CAMERA_FROM_BODY
-from faithpilot.types import empty_events
+from faithpilot.types import EVENT_DTYPE, concat_records
 
 PoseAt = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
@@ -110,7 +110,7 @@ class EventCameraSim:
             self.t_us = t1
             grow = s.max_log_step / max(change, 1e-12)
             self._dt_us = int(min(s.max_render_dt_us, max(s.min_render_dt_us, dt * min(grow, 2.0))))
-        return np.concatenate(chunks) if chunks else empty_events()
+        return concat_records(chunks, EVENT_DTYPE)
 
     def _step_change(self, l1: np.ndarray) -> float:
         """The step's log-intensity change that sets the render step, as the pixels see it (after the lens's blur,
@@ -127,7 +127,7 @@ def simulate(scene: Scene, trajectory, camera: CameraModel, settings: EventSimSe
     sim.reset(t_start_us, trajectory.pose_at(t_start_us))
     chunks = [sim.advance(min(t, t_end_us), trajectory.pose_at)
               for t in range(t_start_us + slice_us, t_end_us + slice_us, slice_us)]
-    return np.concatenate(chunks) if chunks else empty_events()
+    return concat_records(chunks, EVENT_DTYPE)
 
 
 def _bench(args: argparse.Namespace) -> int:

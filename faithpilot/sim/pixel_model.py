@@ -126,11 +126,11 @@ def _crossings(l0, l1, ref, c_on, c_off, last_us, t0_us, t1_us, refractory_us, h
     (t_us, x, y, p) columns."""
     n_pix = l0.shape[0]
     bound = 0
-    for i in range(n_pix):
+    for i in range(n_pix):  # the buffers' size: the crossings each pixel can make (most make none: no division)
         d = l1[i] + leak_thresholds * c_on[i] - ref[i]
-        if d > 0.0:
+        if d >= c_on[i]:
             bound += int(d / c_on[i])
-        else:
+        elif -d >= c_off[i]:
             bound += int(-d / c_off[i])
     t_out = np.empty(bound, np.int64)
     x_out = np.empty(bound, np.uint16)

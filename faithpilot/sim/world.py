@@ -26,6 +26,7 @@ from faithpilot.sim.vehicle import (
     pose_at_from_states,
     rotation_world_from_body,
 )
+from faithpilot.types import concat_records
 
 
 class World:
@@ -69,14 +70,14 @@ class World:
         first = self.vehicle.snapshot()
         self.camera_sim.reset(int(first["t_us"][0]), self.vehicle.pose())
         self.states: list[np.ndarray] = [first]
-        self._window = first  # states since the last camera read, plus the one before it
+        self._window = [first]  # states since the last camera read, plus the one before them
         self._imu_t_us = int(first["t_us"][0])
 
     def step_to(self, t_us: int) -> None:
         states = self.vehicle.step_to(t_us)
         if states.size:
             self.states.append(states)
-            self._window = np.concatenate([self._window, states])
+            self._window.append(states)
 
     def read_camera(self, t_us: int) -> tuple[np.ndarray, np.ndarray]:
         """Events and IMU samples in (last read, t_us]; the vehicle must already be stepped to t_us."""
@@ -84,8 +85,8 @@ class World:
 
     def take_window(self) -> np.ndarray:
         """The vehicle's states since the last camera read plus the one before them; the next window starts here."""
-        window = self._window
-        self._window = window[-1:]
+        window = concat_records(self._window, VEHICLE_STATE_DTYPE)
+        self._window = [window[-1:]]
         return window
 
     def render_window(self, window: np.ndarray, t_us: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +112,7 @@ class World:
         return v.height_m / max(math.cos(v.roll) * math.cos(v.pitch), 0.2)
 
     def all_states(self) -> np.ndarray:
-        return np.concatenate(self.states) if self.states else np.zeros(0, VEHICLE_STATE_DTYPE)
+        return concat_records(self.states, VEHICLE_STATE_DTYPE)
 
 
 def imu_window(states: np.ndarray, t0_us: int, t1_us: int, settings, noise) -> np.ndarray:
