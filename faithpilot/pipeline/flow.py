@@ -99,9 +99,10 @@ def _solve_plane(sums, min_det_px4):
 def _normal_flow_kernel(
     t_us, x, y, p, sae_us, seen_us, sweep_us, ux_px, uy_px,
     radius, min_points, max_age_us, gap_factor, max_nmse, outlier_refits, min_det_px4, min_speed, max_speed,
-    burst_gap_us, burst_sweeps, min_r2, out_t, out_x, out_y, out_u, out_v,
+    burst_gap_us, burst_sweeps, min_r2, fit_stride, out_t, out_x, out_y, out_u, out_v,
 ):
-    """Plane fit per event in time order; fills the out_* columns, returns (count, out_of_range, out_of_order)."""
+    """Plane fit per event in time order (of every fit_stride-th event; every event updates the time maps); fills
+    the out_* columns, returns (count, out_of_range, out_of_order)."""
     width = ux_px.shape[0]
     height = ux_px.shape[1]
     side = 2 * radius + 1
@@ -134,6 +135,8 @@ def _normal_flow_kernel(
         if seen != NEVER_US and t - seen < repeat_us and seen_us[1 - ch, xi, yi] <= seen:
             continue
         sae_us[ch, xi, yi] = t
+        if i % fit_stride != 0:
+            continue
         # Gather the on-sensor part of the patch (the centre has age 0), insertion-sorted by age.
         m = 0
         x0 = max(xi - radius, 0)
@@ -214,8 +217,10 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     """EVENT_DTYPE (time-sorted) -> FLOW_DTYPE: one vector per event whose local plane fit is accepted.
 
     x, y = the event's undistorted pixel position (camera.undistortion_table_px), u, v = normal flow px/s there.
-    Each event is fitted on its own polarity's SAE. Events outside the sensor are dropped (flow.out_of_range), as
-    are events older than their pixel's stored time (flow.out_of_order)."""
+    Each event is fitted on its own polarity's SAE; above flow.max_fits_per_batch events only an even stride is
+    fitted (flow.fits_shed), all of them stamping the SAE (a burst's crossing time comes from fitted events only).
+    Events outside the sensor are dropped (flow.out_of_range), as are events older than their pixel's stored time
+    (flow.out_of_order)."""
     t_us, x, y, p = event_columns(events, "normal_flow")
     for name, dtype in (("sae_us", np.int64), ("seen_us", np.int64), ("sweep_us", np.float64)):
         check_time_map(getattr(state, name), 3, "normal_flow", f"FlowState.{name}", dtype)
@@ -231,12 +236,16 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     out_y = np.empty(n, dtype=np.float32)
     out_u = np.empty(n, dtype=np.float32)
     out_v = np.empty(n, dtype=np.float32)
+    fit_stride = -(-n // settings.max_fits_per_batch) if 0 < settings.max_fits_per_batch < n else 1
+    if fit_stride > 1:
+        count_drop("flow", "fits_shed", n - -(-n // fit_stride))
     count, out_of_range, out_of_order = _normal_flow_kernel(
         t_us, x, y, p, state.sae_us, state.seen_us, state.sweep_us, ux_px, uy_px,
         np.int64(settings.radius_px), np.int64(settings.min_points), np.int64(settings.max_age_us),
         float(settings.gap_factor), float(settings.max_nmse), np.int64(settings.outlier_refits),
         float(settings.min_determinant_px4), float(settings.min_speed_px_per_s), float(settings.max_speed_px_per_s),
-        np.int64(settings.burst_gap_us), float(settings.burst_sweeps), float(settings.min_plane_r2), out_t, out_x, out_y, out_u, out_v,
+        np.int64(settings.burst_gap_us), float(settings.burst_sweeps), float(settings.min_plane_r2),
+        np.int64(fit_stride), out_t, out_x, out_y, out_u, out_v,
     )
     if out_of_range:
         count_drop("flow", "out_of_range", int(out_of_range))
