@@ -41,7 +41,7 @@ from faithpilot.drivers.channels import RcFrame
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.logs import configure_logging
 from faithpilot.pipeline.gyro_bias import GyroBiasEstimator
-from faithpilot.pipeline_worker import PipelineWorker, StreamPipeline, WorkerDied
+from faithpilot.pipeline_worker import PipelineWorker, StreamPipeline, WorkerDied, make_pipeline
 from faithpilot.queues import DROPS, LatestQueue, count_drop
 from faithpilot.sdnotify import Notifier
 
@@ -161,18 +161,6 @@ class MonotonicClock:
 
     async def sleep_until_us(self, t_us: int) -> None:
         await process_clock.sleep(max(0.0, (t_us - self.now_us()) * 1e-6))
-
-
-def make_pipeline(config: FaithpilotConfig) -> Callable[[np.ndarray, np.ndarray], Any]:
-    """The vision pipeline as one function of a batch (events, imu) -> BatchResult, keeping its state.
-
-    Every kernel is loaded first (compiled on a cold cache), so none compiles mid-flight; until then no decision
-    arrives and the pipeline-freshness failsafe holds."""
-    from faithpilot.pipeline.batch import Pipeline
-    from faithpilot.pipeline.warmup import warm_up
-
-    log.info("pipeline_ready", warm_up_s=round(warm_up(config.pipeline, config.camera), 2))
-    return Pipeline(config.pipeline, config.camera)
 
 
 def recorded_process(config: FaithpilotConfig, devices: Devices, recorder, **kwargs) -> "FlightProcess":

@@ -150,6 +150,19 @@ class BatchRing:
 
 
 # ----- what runs in the worker --------------------------------------------------------------------------------------
+def make_pipeline(config) -> Callable[[np.ndarray, np.ndarray], Any]:
+    """The vision pipeline as one function of a batch (events, imu) -> BatchResult, keeping its state (both
+    runners build it with this: the thread runner in the flight process, the process runner in the worker).
+
+    Every kernel is loaded first (compiled on a cold cache), so none compiles mid-flight; until then no decision
+    arrives and the pipeline-freshness failsafe holds."""
+    from faithpilot.pipeline.batch import Pipeline
+    from faithpilot.pipeline.warmup import warm_up
+
+    log.info("pipeline_ready", warm_up_s=round(warm_up(config.pipeline, config.camera), 2))
+    return Pipeline(config.pipeline, config.camera)
+
+
 class StreamPipeline:
     """The pipeline as the flight process feeds it: a batch of a new camera stream (its clock restarted, or it
     reconnected) resets the pipeline's state first. Used by both runners."""
@@ -204,7 +217,6 @@ def _send(sock: socket.socket, message) -> None:
 def _worker_main(config, spec: RingSpec, doorbell: socket.socket, results: socket.socket, pipeline) -> None:
     """The worker process: build the pipeline (loading its kernels), say ready, then run every batch the doorbell
     announces until the doorbell closes."""
-    from faithpilot.app import make_pipeline
     from faithpilot.logs import configure_logging
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the flight process decides
