@@ -55,6 +55,15 @@ def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, s
     return events, still_imu(0, end_us)
 
 
+#: The drop counters of a batch the pipeline never ran: the thread runner's queue, the process runner's ring.
+DROPPED_BATCHES = ("pipeline_batches", "pipeline_ring.overwritten")
+
+
+def dropped_batches(before: dict) -> int:
+    """Batches dropped since the DROPS snapshot `before`."""
+    return sum(DROPS.get(key, 0) - before.get(key, 0) for key in DROPPED_BATCHES)
+
+
 def percentiles_ms(values_us) -> tuple[float, float, float]:
     a = np.asarray(values_us, dtype=float) / 1000.0
     return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
@@ -93,7 +102,7 @@ def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: flo
             rig.close()
         return code, process, rig
 
-    drops_before = DROPS.get("pipeline_batches", 0)
+    drops_before = dict(DROPS)
     code, process, rig = asyncio.run(main())
     stats = process.stats
     t_start_us = stats.start_us + warmup_s * 1e6
@@ -120,7 +129,7 @@ def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: flo
                 change_us.append(rolling_us[k] - decision_us)
     summary = (f"exit {code}, mode at end {process.core.mode.value}, "
                f"{stats.totals['events'] / total_s / 1e6:.2f} M events/s delivered, "
-               f"batches dropped {DROPS.get('pipeline_batches', 0) - drops_before}, "
+               f"batches dropped {dropped_batches(drops_before)}, "
                f"{len(latencies)} batches and {len(change_us)} mode changes measured")
     return {"summary": summary, "rows": {
         "last event -> decision (pipeline)": pipeline_us,

@@ -27,7 +27,7 @@ import sys
 import numpy as np
 
 from faithpilot.app import FlightStats
-from faithpilot.bench.latency import add_runner_argument, dense_stream, percentiles_ms, with_runner
+from faithpilot.bench.latency import add_runner_argument, dense_stream, dropped_batches, percentiles_ms, with_runner
 from faithpilot.bench.reference import reference_line
 from faithpilot.config import FaithpilotConfig, load_config
 from faithpilot.control.state_machine import Mode
@@ -121,7 +121,7 @@ def report(process, arrivals_s: np.ndarray, warmup_s: float, drops_before: dict)
     causes = "; ".join(f"{(t.t_us - stats.start_us) * 1e-6:.1f} s: {t.cause}" for t in trips) or "none"
     stale_releases = getattr(process.devices.fc, "stale_command_releases", 0)
     drops = {k: v - drops_before.get(k, 0) for k, v in DROPS.items() if v != drops_before.get(k, 0)}
-    dropped = sum(drops.get(k, 0) for k in ("pipeline_batches", "pipeline_ring.overwritten"))
+    dropped = dropped_batches(drops_before)
     latency = [s.decision_us - s.last_event_host_us for s in stats.latency if s.last_event_host_us >= start_us]
     lines = [
         f"control tick lateness: {_fmt(lateness)} (target max <= {TARGET_TICK_LATENESS_MS:g} ms: "
