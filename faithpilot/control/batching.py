@@ -21,7 +21,7 @@ import numpy as np
 import structlog
 
 from faithpilot.queues import count_drop
-from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
+from faithpilot.types import EVENT_DTYPE, IMU_DTYPE, concat_records
 
 log = structlog.get_logger()
 
@@ -101,7 +101,7 @@ class EventBatcher:
                 count_drop("batcher", "restart_imu", len(self._imu) + j)
                 self._imu, imu = self._imu[:0], imu[j:]
             # Bounded: a still scene sends IMU but no events, and nothing would consume the samples.
-            self._imu = np.concatenate([self._imu, imu])[-MAX_PENDING_IMU:]
+            self._imu = concat_records([self._imu, imu], IMU_DTYPE)[-MAX_PENDING_IMU:]
         return out + self._push_events(events, host_us)
 
     def _push_events(self, events: np.ndarray, host_us: int) -> list[Batch]:
@@ -114,7 +114,7 @@ class EventBatcher:
         self._reads.append((int(events["t_us"][-1]), host_us))
         if int(events["t_us"][-1]) < self._t0_us + self.batch_us:
             return []
-        pending = np.concatenate(self._events) if len(self._events) > 1 else self._events[0]
+        pending = concat_records(self._events, EVENT_DTYPE) if len(self._events) > 1 else self._events[0]
         out: list[Batch] = []
         t = pending["t_us"]
         start = 0

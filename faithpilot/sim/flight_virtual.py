@@ -92,14 +92,17 @@ class _VirtualFlight:
     def fly(self) -> str:
         """Fly to the end of the flight; why it ended."""
         end_us = self.t0_us + round(self.scenario.max_duration_s * 1e6)
+        checked_us = None  # the vehicle's time at the last end-of-flight check: its state has not changed since
         while self.queue:
             t_us, kind, _, payload = heapq.heappop(self.queue)
             if t_us > end_us:
                 break
             self.world.step_to(t_us)
-            end_reason = end_of_flight(self.scenario, self.world.vehicle.snapshot())
-            if end_reason:
-                return end_reason
+            if self.world.vehicle.t_us != checked_us:
+                checked_us = self.world.vehicle.t_us
+                end_reason = end_of_flight(self.scenario, self.world.newest_state())
+                if end_reason:
+                    return end_reason
             self.handlers[kind](t_us, payload)
             if kind in self.periods_us:
                 self._push(t_us + self.periods_us[kind], kind, None)

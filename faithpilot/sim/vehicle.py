@@ -45,18 +45,22 @@ VEHICLE_STATE_DTYPE = np.dtype(
 )
 
 
-def rotation_world_from_body(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
-    """Z-Y-X Euler angles -> the 3x3 rotation taking body vectors to world vectors."""
+def rotation_entries(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
+    """Z-Y-X Euler angles -> the rotation taking body vectors to world vectors, its 9 entries row by row (plain
+    floats: the vehicle's steps and the IMU window's kernel use them without building an array)."""
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
+    return (
+        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+        sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+        -sp, cp * sr, cp * cr,
     )
+
+
+def rotation_world_from_body(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Z-Y-X Euler angles -> the 3x3 rotation taking body vectors to world vectors."""
+    return np.array(rotation_entries(roll_rad, pitch_rad, yaw_rad)).reshape(3, 3)
 
 
 def body_rates_radps(roll_rad: float, pitch_rad: float, droll: float, dpitch: float, dyaw: float) -> tuple[float, float, float]:
@@ -144,9 +148,9 @@ class Vehicle:
         self.rates = body_rates_radps(self.roll, self.pitch, droll, dpitch, dyaw)
         self.thrust_mps2 += (self.thrust_command_mps2(rc.throttle_us) - self.thrust_mps2) * a_thr
 
-        r = rotation_world_from_body(self.roll, self.pitch, self.yaw)
+        r = rotation_entries(self.roll, self.pitch, self.yaw)
         acc = [
-            r[i, 2] * self.thrust_mps2 - s.drag_per_s * self.vel[i] - (GRAVITY_MPS2 if i == 2 else 0.0)
+            r[3 * i + 2] * self.thrust_mps2 - s.drag_per_s * self.vel[i] - (GRAVITY_MPS2 if i == 2 else 0.0)
             for i in range(3)
         ]
         self.on_ground = self.pos[2] <= 0.0 and acc[2] <= 0.0
@@ -167,10 +171,11 @@ class Vehicle:
         return np.array([self._row()], dtype=VEHICLE_STATE_DTYPE)
 
     def _row(self) -> tuple:
-        r = rotation_world_from_body(self.roll, self.pitch, self.yaw)
-        # Specific force = acceleration minus gravity, in body axes (what an ideal accelerometer reads).
-        f_world = np.array([self._accel[0], self._accel[1], self._accel[2] + GRAVITY_MPS2])
-        f_body = r.T @ f_world
+        r = rotation_entries(self.roll, self.pitch, self.yaw)
+        # Specific force = acceleration minus gravity, in body axes (what an ideal accelerometer reads): Rᵀ f,
+        # summed in the order numpy's r.T @ f sums.
+        fx, fy, fz = self._accel[0], self._accel[1], self._accel[2] + GRAVITY_MPS2
+        f_body = [r[j] * fx + r[3 + j] * fy + r[6 + j] * fz for j in range(3)]
         return (
             self.t_us, *self.pos, *self.vel, self.roll, self.pitch, self.yaw, *self.rates, *f_body,
         )

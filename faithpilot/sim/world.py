@@ -24,7 +24,6 @@ from faithpilot.sim.vehicle import (
     Vehicle,
     VehicleInit,
     pose_at_from_states,
-    rotation_world_from_body,
 )
 from faithpilot.types import concat_records
 
@@ -111,28 +110,23 @@ class World:
         v = self.vehicle
         return v.height_m / max(math.cos(v.roll) * math.cos(v.pitch), 0.2)
 
+    def newest_state(self) -> np.ndarray:
+        """The vehicle's state now, a one-row view of the recorded states (no copy)."""
+        return self.states[-1][-1:]
+
     def all_states(self) -> np.ndarray:
         return concat_records(self.states, VEHICLE_STATE_DTYPE)
 
 
 def imu_window(states: np.ndarray, t0_us: int, t1_us: int, settings, noise) -> np.ndarray:
     """IMU samples at settings.rate_hz in (t0, t1], interpolated from the vehicle's states (which span the window)."""
+    from faithpilot.sim.state_interp import states_at  # numba: imported only when flying
+
     period_us = 1e6 / settings.rate_hz
     k = np.arange(math.floor(t0_us / period_us) + 1, math.floor(t1_us / period_us) + 1)
     t_us = np.round(k * period_us).astype(np.int64)
     t_us = t_us[(t_us > t0_us) & (t_us <= t1_us)]
-    st = states["t_us"].astype(np.float64)
-
-    def col(name: str, values=None) -> np.ndarray:
-        return np.interp(t_us, st, states[name] if values is None else values)
-
-    yaw = np.unwrap(states["yaw_rad"])
-    rot = np.stack([
-        rotation_world_from_body(r, p, y)
-        for r, p, y in zip(col("roll_rad"), col("pitch_rad"), col("yaw_rad", yaw))
-    ]).reshape(-1, 3, 3)
-    omega = np.column_stack([col("p_radps"), col("q_radps"), col("r_radps")])
-    f_body = np.column_stack([col("fx_mps2"), col("fy_mps2"), col("fz_mps2")])
+    rot, omega, f_body = states_at(t_us, states, np.unwrap(states["yaw_rad"]))
     accel_world = np.einsum("nij,nj->ni", rot, f_body) - np.array([0.0, 0.0, GRAVITY_MPS2])
     return imu_samples(t_us, rot, omega, accel_world, noise, temp_c=settings.temp_c)
 
