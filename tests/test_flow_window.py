@@ -42,8 +42,9 @@ def test_the_pipeline_runs_its_later_stages_on_the_window():
     from faithpilot.camera import CameraModel
 
     config = FaithpilotConfig()
-    settings = config.pipeline.model_copy(update={"flow_window_ms": 100.0})
-    windowed, single = Pipeline(settings, config.camera), Pipeline(config.pipeline, config.camera)
+    assert config.pipeline.flow_window_ms == 100.0  # the default
+    single_batch = config.pipeline.model_copy(update={"flow_window_ms": 0.0})
+    windowed, single = Pipeline(config.pipeline, config.camera), Pipeline(single_batch, config.camera)
     events = approach_events(CameraModel.from_settings(config.camera), ApproachScene(), 0, 400_000, jitter_us=20.0)
     imu = still_imu(0, 400_000)
     sizes = []

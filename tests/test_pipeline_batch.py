@@ -115,7 +115,8 @@ def test_wiring_with_stub_stages(monkeypatch):
     monkeypatch.setattr(batch_mod, "time_to_contact", stub("ttc", np.ones(3)))
     monkeypatch.setattr(batch_mod, "cluster", stub("cluster", np.zeros(3, dtype=np.int64)))
 
-    config = parse_config({"pipeline": {"foe": {"seed": 100}}})
+    # One batch's flow through the stages (the flow window has its own tests: tests/test_flow_window.py).
+    config = parse_config({"pipeline": {"foe": {"seed": 100}, "flow_window_ms": 0.0}})
     state = PipelineState.create(config.pipeline, config.camera)
     events = make_events([30, 10, 20], [5, 6, 7], [5, 6, 7], [1, -1, 1])
     r = run_batch(events, empty_imu(), state, config.pipeline)
@@ -138,7 +139,7 @@ def test_wiring_with_stub_stages(monkeypatch):
 
 def test_derotation_disabled_passes_flow_through(monkeypatch):
     monkeypatch.setattr(batch_mod, "derotate", lambda *a: pytest.fail("derotate called while disabled"))
-    config = parse_config({"pipeline": {"derotation": {"enabled": False}}})
+    config = parse_config({"pipeline": {"derotation": {"enabled": False}, "flow_window_ms": 0.0}})
     events = approach_events(CAMERA, SCENE, 0, 60_000, seed=2)
     state = PipelineState.create(config.pipeline, config.camera)
     for _, b in batches(events, 0, 60_000, 20_000):
@@ -147,7 +148,8 @@ def test_derotation_disabled_passes_flow_through(monkeypatch):
 
 
 def test_kalman_path_and_empty_batch():
-    config = parse_config({"pipeline": {"foe": {"kalman_enabled": True}, "decision": {"warmup_ms": 0.0}}})
+    config = parse_config({"pipeline": {"foe": {"kalman_enabled": True}, "decision": {"warmup_ms": 0.0},
+                                        "flow_window_ms": 0.0}})
     state = PipelineState.create(config.pipeline, config.camera)
     assert state.foe_tracker is not None
     events = approach_events(CAMERA, SCENE, 0, 100_000, seed=3)

@@ -26,7 +26,7 @@ ROLL_CALIB = EcdCalib(200.0, 200.0, 133.7, 89.1)
 #: around them, so they are the gyro's bias (the recording has no still stretch to estimate it from).
 ROLL_GYRO_BIAS_DPS = "3.08,1.10,0"
 OLD_FIT = ["pipeline.flow.burst_gap_us=15000", "pipeline.flow.burst_sweeps=2.0", "pipeline.flow.min_plane_r2=0",
-           "pipeline.noise.background_window_us=5000"]
+           "pipeline.noise.background_window_us=5000", "pipeline.flow.outlier_refits=1"]
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,7 @@ class FlowSettings(Section):
     #: Normalised mean squared error accepted after the outlier refit. Reference: 0.0625 (= 0.25^2).
     max_nmse: float = Field(0.0625, gt=0.0, le=10.0)
     #: Outlier-rejection refits (the worst point dropped each time). Reference: 1.
-    outlier_refits: int = Field(1, ge=0, le=5)
+    outlier_refits: int = Field(3, ge=0, le=5)
     #: Largest accepted normal-flow speed, px/s. Reference: 20 normalised units/s = ~4300 px/s.
     max_speed_px_per_s: float = Field(4300.0, gt=0.0, le=1e6)
     #: Smallest accepted normal-flow speed, px/s (slower fits are stale surfaces).
@@ -306,7 +306,7 @@ class PipelineSettings(Section):
     timestamp_reset_ms: float = Field(50.0, ge=1.0, le=10_000.0)
     #: FOE, TTC, clustering and obstacles run on the derotated flow of the last flow_window_ms (this batch's and the
     #: batches' before it within that span), ms; 0 = this batch only (pipeline.flow_window).
-    flow_window_ms: float = Field(0.0, ge=0.0, le=1_000.0)
+    flow_window_ms: float = Field(100.0, ge=0.0, le=1_000.0)
     noise: NoiseSettings = NoiseSettings()
     flow: FlowSettings = FlowSettings()
     derotation: DerotationSettings = DerotationSettings()
