@@ -47,10 +47,15 @@ class Course:
     pole_radius_m: float
     vehicle_width_m: float
 
+    @property
+    def away_roll(self) -> int:
+        """The roll direction away from the pole (+1 = right; + offset = the pole left of the course)."""
+        return 1 if self.lateral_offset_m > 0.0 else -1
+
 
 def needed_lead_s(course: Course, roll_direction: int, avoid_roll_deg: float, lag_s: float) -> float:
     """How long before contact a call rolling `roll_direction` (+1 right) must come to clear the pole, s."""
-    away = roll_direction == (1 if course.lateral_offset_m > 0.0 else -1)
+    away = roll_direction == course.away_roll
     reach_m = course.pole_radius_m + 0.5 * course.vehicle_width_m
     shift_m = reach_m - abs(course.lateral_offset_m) if away else reach_m + abs(course.lateral_offset_m)
     return lag_s + math.sqrt(2.0 * max(shift_m, 0.0) / (GRAVITY_MPS2 * math.tan(math.radians(avoid_roll_deg))))
@@ -68,7 +73,7 @@ def verdict(course: Course, call: tuple[float, int] | None, avoid_roll_deg: floa
     lead_s, roll = call
     if lead_s >= needed_lead_s(course, roll, avoid_roll_deg, lag_s):
         return "avoided"
-    return "late" if roll == (1 if course.lateral_offset_m > 0.0 else -1) else "wrong side"
+    return "late" if roll == course.away_roll else "wrong side"
 
 
 # ----- recording ---------------------------------------------------------------------------------------------------
