@@ -127,7 +127,8 @@ def _dbscan_comparison(result, config, camera) -> None:
     from faithpilot.pipeline.clustering import candidate_features, dbscan
 
     settings = config.pipeline.clustering
-    _, points = candidate_features(result.flow_derotated, result.ttc_s, settings, camera.width_px, camera.height_px)
+    _, points = candidate_features(result.flow_derotated, result.ttc_s, settings, camera.width_px, camera.height_px,
+                                   ~result.under_flight_level)
     print(f"DBSCAN on the last batch's features (eps {settings.eps:g}, min_samples {settings.min_samples}), "
           f"median of {DBSCAN_REPEATS} calls:")
     print(f"{'points':>8} {'sklearn ms':>11} {'grid ms':>9} {'speed-up':>9}  same labels")

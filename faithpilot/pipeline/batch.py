@@ -25,6 +25,7 @@ from faithpilot.pipeline.derotation import camera_rates_radps, derotate
 from faithpilot.pipeline.flow import FlowState, normal_flow
 from faithpilot.pipeline.flow_window import FlowWindow
 from faithpilot.pipeline.foe import FoeResult, FoeTracker, HalfplaneMemory, estimate_flow
+from faithpilot.pipeline.horizon import HorizonState, camera_down, under_flight_level
 from faithpilot.pipeline.noise import NoiseState, filter_noise
 from faithpilot.pipeline.obstacles import Obstacle, detect_obstacles, fit_priority_expansion, join_silhouettes
 from faithpilot.pipeline.settings import PipelineSettings
@@ -49,6 +50,8 @@ class PipelineState:
     foe_memory: HalfplaneMemory
     #: The recent derotated flow the stages after derotation see (pipeline.flow_window_ms).
     flow_window: FlowWindow
+    #: The low-passed specific force, whose opposite is "down" (pipeline.horizon).
+    horizon: HorizonState
     #: pipeline.foe.seed; batch k draws with seed base_seed + k, so a replay is reproducible. None: OS entropy.
     base_seed: int | None
     batches: int = 0
@@ -104,6 +107,7 @@ def _stream_state(camera: CameraModel, settings: PipelineSettings) -> dict:
         foe_tracker=FoeTracker(foe) if foe.kalman_enabled else None,
         foe_memory=HalfplaneMemory(),
         flow_window=FlowWindow(),
+        horizon=HorizonState(),
     )
 
 
@@ -133,6 +137,9 @@ class BatchResult:
     omega_cam_radps: np.ndarray
     foe: FoeResult
     ttc_s: np.ndarray
+    #: Bool per vector of flow_derotated: seen more than pipeline.horizon.max_below_deg below the horizon, so left
+    #: out of clustering (all False when the accelerometer gives no horizon).
+    under_flight_level: np.ndarray
     labels: np.ndarray
     obstacles: list[Obstacle]
     decision: Decision
@@ -188,7 +195,13 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, setting
     clock.lap("foe")
     ttc_s = time_to_contact(flow_derotated, foe.x_px, foe.y_px, cfg.ttc)
     clock.lap("ttc")
-    labels = cluster(flow_derotated, ttc_s, cfg.clustering, camera.width_px, camera.height_px)
+    under = np.zeros(flow_derotated.shape[0], dtype=bool)
+    if cfg.horizon.max_below_deg < 90.0:
+        state.horizon.update(imu, cfg.derotation.camera_from_imu, cfg.horizon.time_constant_ms)
+        down = camera_down(state.horizon, cfg.horizon)
+        if down is not None:
+            under = under_flight_level(flow_derotated, down, camera, cfg.horizon.max_below_deg)
+    labels = cluster(flow_derotated, ttc_s, cfg.clustering, camera.width_px, camera.height_px, eligible=~under)
     clock.lap("clustering")
     obstacles = join_silhouettes(detect_obstacles(flow_derotated, ttc_s, labels), flow_derotated, labels, cfg.obstacles,
                                  camera.inner_x_range_px(cfg.obstacles.silhouette_border_px))
@@ -213,6 +226,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, setting
         omega_cam_radps=omega_radps,
         foe=foe,
         ttc_s=ttc_s,
+        under_flight_level=under,
         labels=labels,
         obstacles=obstacles,
         decision=decision,

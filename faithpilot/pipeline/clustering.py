@@ -301,9 +301,12 @@ def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: n
     return out
 
 
-def _candidates(flow: np.ndarray, ttc_s: np.ndarray, magnitude_outlier_std: float) -> np.ndarray:
-    """Indices of the vectors that may join a cluster: finite TTC and position, speed not above mean + k·std."""
-    finite = np.flatnonzero(np.isfinite(ttc_s) & np.isfinite(flow["x"]) & np.isfinite(flow["y"]))
+def _candidates(flow: np.ndarray, ttc_s: np.ndarray, magnitude_outlier_std: float,
+                eligible: np.ndarray | None) -> np.ndarray:
+    """Indices of the vectors that may join a cluster: eligible (None: all), finite TTC and position, speed not above
+    mean + k·std."""
+    finite = np.isfinite(ttc_s) & np.isfinite(flow["x"]) & np.isfinite(flow["y"])
+    finite = np.flatnonzero(finite if eligible is None else finite & eligible)
     if finite.size == 0:
         return finite
     speed = np.hypot(flow["u"][finite].astype(np.float64), flow["v"][finite].astype(np.float64))
@@ -335,22 +338,27 @@ def _validate(flow: np.ndarray, ttc_s: np.ndarray, width_px: float, height_px: f
 
 
 def candidate_features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float,
-                       height_px: float) -> tuple[np.ndarray, np.ndarray]:
+                       height_px: float, eligible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The indices of the vectors that may join a cluster and their (n, 3) DBSCAN features."""
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
     _validate(flow, ttc_s, width_px, height_px)
-    idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std)
+    if eligible is not None and np.shape(eligible) != flow.shape:
+        raise ValueError(f"cluster: eligible has shape {np.shape(eligible)}, flow has {flow.shape}")
+    idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std, eligible)
     return idx, features(flow[idx], ttc_s[idx], settings, width_px, height_px)
 
 
-def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
-    """int64 cluster label per flow vector, 0..K-1, or -1 (noise, excluded TTC, magnitude outlier).
+def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float,
+            eligible: np.ndarray | None = None) -> np.ndarray:
+    """int64 cluster label per flow vector, 0..K-1, or -1 (noise, not eligible, excluded TTC, magnitude outlier).
+
+    eligible (bool per vector, None = all): the vectors that may join a cluster at all (pipeline.horizon).
 
     DBSCAN (settings.backend) runs on an even stride of at most settings.max_points candidates, so its cost stays
     bounded, with min_samples scaled by the sampled fraction; every other candidate takes the label of a sampled core
     point within eps, as a border point would (NOISE if there is none), and is counted as clustering.vectors_shed.
     """
-    idx, points = candidate_features(flow, ttc_s, settings, width_px, height_px)
+    idx, points = candidate_features(flow, ttc_s, settings, width_px, height_px, eligible)
     labels = np.full(flow.shape[0], NOISE, dtype=np.int64)
     if idx.size < settings.min_samples:
         return labels

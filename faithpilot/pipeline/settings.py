@@ -165,6 +165,20 @@ class TtcSettings(Section):
     min_foe_distance_px: float = Field(3.0, ge=0.0, le=100.0)
 
 
+class HorizonSettings(Section):
+    """Which vectors lie under the flight level (pipeline.horizon): clustering leaves them out."""
+
+    #: Vectors seen more than this below the horizon (the floor, whatever is under the vehicle) do not enter
+    #: clustering, deg; 90 (the default) keeps every vector. On the family's tuning seeds a cut trades avoidances
+    #: for fewer misreads (docs/scene_family.md). Reference: none (every vector is clustered).
+    max_below_deg: float = Field(90.0, ge=0.0, le=90.0)
+    #: Time constant of the low-pass on the accelerometer's specific force, whose opposite is "down", ms; 0 = each
+    #: batch's mean alone. A propeller's vibration averages out; an acceleration tilts it for about this long.
+    time_constant_ms: float = Field(200.0, ge=0.0, le=10_000.0)
+    #: No cut while the low-passed specific force is off standard gravity by more than this (accelerating), m/s².
+    accel_tolerance_mps2: float = Field(2.0, gt=0.0, le=9.8)
+
+
 class ClusteringSettings(Section):
     #: DBSCAN radius on (x/width, y/height, ttc_weight * z-scored TTC). At 0.2 (48 px of x) the pole merged with the
     #: floor and walls beside it into boxes that held a near pass's FOE; at 0.1 it split into its two silhouettes,
@@ -313,6 +327,7 @@ class PipelineSettings(Section):
     gyro_bias: GyroBiasSettings = GyroBiasSettings()
     foe: FoeSettings = FoeSettings()
     ttc: TtcSettings = TtcSettings()
+    horizon: HorizonSettings = HorizonSettings()
     clustering: ClusteringSettings = ClusteringSettings()
     obstacles: ObstacleSettings = ObstacleSettings()
     decision: DecisionSettings = DecisionSettings()
