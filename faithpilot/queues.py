@@ -42,11 +42,17 @@ def count_drop(source: str, reason: str, n: int = 1) -> None:
     DROPS[f"{source}.{reason}"] += n
 
 
+def shed_even_stride(items: np.ndarray, max_items: int, source: str, reason: str) -> np.ndarray:
+    """Load shedding: more than max_items keep exactly max_items, an even stride through them (order kept,
+    deterministic); the others are counted as the drop source.reason."""
+    if items.size <= max_items:
+        return items
+    count_drop(source, reason, items.size - max_items)
+    return items[np.arange(max_items) * items.size // max_items]
+
+
 def shed_events(events: np.ndarray, max_events: int) -> np.ndarray:
-    """Load shedding: a batch of more than max_events keeps exactly max_events, an even stride through it (in time
-    order, deterministic); the others are counted as pipeline.events_shed. (Here, not in the pipeline, so that the
-    process runner's ring applies it without loading the pipeline.)"""
-    if events.size <= max_events:
-        return events
-    count_drop("pipeline", "events_shed", events.size - max_events)
-    return events[np.arange(max_events) * events.size // max_events]
+    """A batch of more than max_events keeps an even stride of exactly max_events, the others counted as
+    pipeline.events_shed. (Here, not in the pipeline, so that the process runner's ring applies it without loading
+    the pipeline.)"""
+    return shed_even_stride(events, max_events, "pipeline", "events_shed")

@@ -1,5 +1,6 @@
-"""Load shedding: at most pipeline.max_events_per_batch events per batch, foe.max_vectors vectors per FOE estimate
-and clustering.max_points vectors per DBSCAN, each excess counted in the drop counters the status line shows."""
+"""Load shedding: at most pipeline.max_events_per_batch events per batch, pipeline.max_window_vectors vectors after
+the flow window, foe.max_vectors vectors per FOE estimate and clustering.max_points vectors per DBSCAN, each excess
+counted in the drop counters the status line shows."""
 
 import numpy as np
 
@@ -17,8 +18,10 @@ from faithpilot.types import make_events, make_flow
 CONFIG = FaithpilotConfig()
 
 
-def _with_cap(max_events):
-    return CONFIG.model_copy(update={"pipeline": CONFIG.pipeline.model_copy(update={"max_events_per_batch": max_events})})
+def _with_cap(max_events=None, max_window_vectors=None):
+    caps = {"max_events_per_batch": max_events, "max_window_vectors": max_window_vectors}
+    update = {name: value for name, value in caps.items() if value is not None}
+    return CONFIG.model_copy(update={"pipeline": CONFIG.pipeline.model_copy(update=update)})
 
 
 def test_shed_events_keeps_an_even_stride_of_exactly_the_cap():
@@ -62,6 +65,25 @@ def test_run_batch_sheds_events_above_the_cap_and_reports_them():
     for a, b in zip(default, uncapped):
         assert np.array_equal(a.flow, b.flow) and np.array_equal(a.labels, b.labels)
         assert a.decision.reason == b.decision.reason
+
+
+def test_run_batch_sheds_window_vectors_above_the_cap_evenly():
+    slices, imu = _dense_batch()
+    uncapped = _run(_with_cap(max_window_vectors=10_000_000), slices, imu)
+    window_sizes = [r.flow_derotated.size for r in uncapped]
+    cap = 500
+    assert max(window_sizes) > 2 * cap
+    before = DROPS["pipeline.window_vectors_shed"]
+    capped = _run(_with_cap(max_window_vectors=cap), slices, imu)
+    assert [r.flow_derotated.size for r in capped] == [min(n, cap) for n in window_sizes]
+    assert DROPS["pipeline.window_vectors_shed"] - before == sum(max(0, n - cap) for n in window_sizes)
+    for full, kept in zip(uncapped, capped):
+        # An even stride of the same window: the first vector and the newest ones are there, the flow itself unchanged.
+        assert kept.flow_derotated["t_us"][0] == full.flow_derotated["t_us"][0]
+        assert np.isin(kept.flow_derotated, full.flow_derotated).all()
+    # Under the cap, the stages see the whole window.
+    for full, kept in zip(uncapped, _run(_with_cap(max_window_vectors=max(window_sizes)), slices, imu)):
+        assert np.array_equal(full.flow_derotated, kept.flow_derotated) and full.decision.reason == kept.decision.reason
 
 
 def test_foe_and_clustering_count_the_vectors_beyond_their_caps():

@@ -30,7 +30,7 @@ from faithpilot.pipeline.noise import NoiseState, filter_noise
 from faithpilot.pipeline.obstacles import Obstacle, detect_obstacles, fit_priority_expansion, join_silhouettes
 from faithpilot.pipeline.settings import PipelineSettings
 from faithpilot.pipeline.ttc import time_to_contact
-from faithpilot.queues import shed_events
+from faithpilot.queues import shed_even_stride, shed_events
 
 log = structlog.get_logger()
 
@@ -132,7 +132,7 @@ class BatchResult:
     events_kept: int
     flow: np.ndarray
     #: The derotated flow FOE, TTC, clustering and obstacles ran on (ttc_s and labels index it): this batch's, or
-    #: the last pipeline.flow_window_ms of it.
+    #: the last pipeline.flow_window_ms of it, at most pipeline.max_window_vectors of them.
     flow_derotated: np.ndarray
     omega_cam_radps: np.ndarray
     foe: FoeResult
@@ -187,7 +187,8 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, setting
     if cfg.derotation.enabled and events.size:
         omega_radps = camera_rates_radps(imu, int(events["t_us"][0]), int(events["t_us"][-1]), cfg.derotation)
         flow_derotated = derotate(flow, omega_radps, camera)
-    flow_derotated = state.flow_window.push(flow_derotated, cfg.flow_window_ms)
+    flow_derotated = shed_even_stride(state.flow_window.push(flow_derotated, cfg.flow_window_ms),
+                                      cfg.max_window_vectors, "pipeline", "window_vectors_shed")
     clock.lap("derotation")
     foe = estimate_flow(flow_derotated, cfg.foe, state.next_seed(), camera.width_px, camera.height_px, state.foe_memory)
     if state.foe_tracker is not None and foe.n_vectors > 0:
