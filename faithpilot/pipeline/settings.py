@@ -323,7 +323,7 @@ class PipelineSettings(Section):
     flow_window_ms: float = Field(100.0, ge=0.0, le=1_000.0)
     #: Load shedding after the window: FOE, TTC, clustering and obstacles see at most this many of its vectors, an
     #: even stride (counted as pipeline.window_vectors_shed), so that their cost is bounded on a dense scene.
-    max_window_vectors: int = Field(8_000, ge=100, le=10_000_000)
+    max_window_vectors: int = Field(16_000, ge=100, le=10_000_000)
     noise: NoiseSettings = NoiseSettings()
     flow: FlowSettings = FlowSettings()
     derotation: DerotationSettings = DerotationSettings()
