@@ -19,11 +19,24 @@ TESTS = Path(__file__).resolve().parent
 
 def start(tmp_path, *args):
     log_path = tmp_path / "fc.jsonl"
-    env = {**os.environ, "PYTHONPATH": str(TESTS), "FAITHPILOT_FAKE_FC_LOG": str(log_path)}
+    env = {**os.environ, "PYTHONPATH": str(TESTS), "FAITHPILOT_FAKE_FC_LOG": str(log_path), "PYTHONFAULTHANDLER": "1"}
     env.pop("NOTIFY_SOCKET", None)
+    # Ctrl-C as a terminal delivers it: the default disposition, whatever the test worker's own is.
     proc = subprocess.Popen([sys.executable, "-m", "faithpilot", "run", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     return proc, log_path
+
+
+def communicate_or_dump(proc, timeout_s):
+    """proc.communicate; past the timeout, SIGABRT makes the child's faulthandler print every thread's stack, and
+    the test fails with it."""
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate(timeout=10)
+        pytest.fail(f"no exit within {timeout_s} s; the stacks at SIGABRT:\n{err[-6000:]}")
 
 
 def records(log_path):
@@ -47,7 +60,7 @@ def test_signal_releases_the_override(tmp_path, signum, exit_code):
     try:
         wait_for_frames(proc, log_path)
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=20)
+        _, err = communicate_or_dump(proc, 20)
     finally:
         if proc.poll() is None:
             proc.kill()
