@@ -328,11 +328,13 @@ def features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, 
     )
 
 
-def _validate(flow: np.ndarray, ttc_s: np.ndarray, width_px: float, height_px: float) -> None:
+def _validate(flow: np.ndarray, ttc_s: np.ndarray, eligible: np.ndarray | None, width_px: float,
+              height_px: float) -> None:
     if not isinstance(flow, np.ndarray) or flow.dtype != FLOW_DTYPE or flow.ndim != 1:
         raise ValueError(f"cluster: flow must be a 1-D FLOW_DTYPE array, got {getattr(flow, 'dtype', type(flow))}")
-    if np.shape(ttc_s) != flow.shape:
-        raise ValueError(f"cluster: ttc_s has shape {np.shape(ttc_s)}, flow has {flow.shape}")
+    for name, per_vector in (("ttc_s", ttc_s), ("eligible", eligible)):
+        if per_vector is not None and np.shape(per_vector) != flow.shape:
+            raise ValueError(f"cluster: {name} has shape {np.shape(per_vector)}, flow has {flow.shape}")
     if not (width_px > 0 and height_px > 0):
         raise ValueError(f"cluster: image size must be positive, got {width_px} x {height_px} px")
 
@@ -341,9 +343,7 @@ def candidate_features(flow: np.ndarray, ttc_s: np.ndarray, settings: Clustering
                        height_px: float, eligible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The indices of the vectors that may join a cluster and their (n, 3) DBSCAN features."""
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
-    _validate(flow, ttc_s, width_px, height_px)
-    if eligible is not None and np.shape(eligible) != flow.shape:
-        raise ValueError(f"cluster: eligible has shape {np.shape(eligible)}, flow has {flow.shape}")
+    _validate(flow, ttc_s, eligible, width_px, height_px)
     idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std, eligible)
     return idx, features(flow[idx], ttc_s[idx], settings, width_px, height_px)
 
