@@ -361,9 +361,44 @@ def test_bench_batch_prints_both_backends_and_their_dbscan_times(capsys):
 
     from faithpilot.bench import batch as bench_batch
 
-    args = argparse.Namespace(config=None, events=8_000, batch_ms=10.0, warmup=3, batches=2, seed=0)
+    args = argparse.Namespace(config=None, events=8_000, batch_ms=10.0, warmup=3, batches=2, seed=0, real=None,
+                              calib=None)
     assert bench_batch.run(args) == 0
     out = capsys.readouterr().out
     assert "DBSCAN grid (configured)" in out and "DBSCAN sklearn" in out
     rows = [line.split() for line in out.splitlines() if line.split()[-1:] in (["yes"], ["NO"])]
     assert [int(r[0]) for r in rows][:2] == [40, 400] and all(r[-1] == "yes" for r in rows), out
+
+
+def _bench_batch_args(**overrides):
+    import argparse
+
+    args = dict(config=None, events=20_000, batch_ms=None, warmup=2, batches=3, seed=0, real=None, calib=None)
+    return argparse.Namespace(**{**args, **overrides})
+
+
+def test_bench_batch_times_the_batches_of_a_real_recording(capsys, shared_data):
+    from faithpilot.bench import batch as bench_batch
+    from faithpilot.event_io import read_any
+
+    folder = shared_data / "real" / "davis240c_roll_disk"
+    assert bench_batch.run(_bench_batch_args(real=str(folder), calib="200,200,133.7,89.1")) == 0
+    out = capsys.readouterr().out
+    # the flight's 20 ms batches of the recording itself: the timed ones (3 after 2 of warm-up) hold its events
+    events, _, _ = read_any(folder)
+    t0 = int(events["t_us"][0])
+    counts = [int(((events["t_us"] >= t0 + k * 20_000) & (events["t_us"] < t0 + (k + 1) * 20_000)).sum())
+              for k in (2, 3, 4)]
+    assert f"per batch (median): events {int(np.median(counts))}," in out, out
+    assert "3 timed batches after 2 warm-up" in out and "20 ms batches of" in out
+    assert "target: total <= 1.5 ms per batch" in out
+
+
+def test_bench_batch_refuses_a_recording_it_cannot_time(capsys, tmp_path):
+    from faithpilot.bench import batch as bench_batch
+
+    assert bench_batch.run(_bench_batch_args(real=str(tmp_path / "absent"))) == 2
+    assert "faithpilot bench batch:" in capsys.readouterr().err
+    (tmp_path / "events.txt").write_text("0.000 10 10 1\n0.001 11 10 0\n0.030 12 10 1\n")
+    assert bench_batch.run(_bench_batch_args(real=str(tmp_path), warmup=2)) == 2
+    assert "not more than the 2 of the warm-up" in capsys.readouterr().err
