@@ -76,6 +76,22 @@ def test_low_pass_weighs_a_change_by_the_time_it_spans():
     assert state.t_us == 50_000
 
 
+
+def test_samples_already_blended_are_not_blended_again():
+    """A batch in flight carries the batches before it as gyro history: those samples count once."""
+    first = imu_at_pitch(0.0, n=10, t0_us=0)
+    tilted = imu_at_pitch(math.radians(30.0), n=10, t0_us=10_000)
+    once, overlapping = HorizonState(), HorizonState()
+    once.update(first, AXES, 100.0)
+    once.update(tilted, AXES, 100.0)
+    overlapping.update(first, AXES, 100.0)
+    overlapping.update(np.concatenate([first, tilted]), AXES, 100.0)  # the new batch with its history
+    assert overlapping.specific_force_cam_mps2 == pytest.approx(once.specific_force_cam_mps2, abs=1e-12)
+    assert overlapping.t_us == once.t_us == 19_000
+    before = overlapping.specific_force_cam_mps2.copy()
+    overlapping.update(tilted, AXES, 100.0)  # nothing new
+    assert overlapping.specific_force_cam_mps2 == pytest.approx(before, abs=1e-12)
+
 def floor_pole_and_wall(speed_mps=1.5, height_m=1.0, pole_x_m=(0.1, 0.5), pole_depth_m=3.0, wall_depth_m=10.0):
     """Full flow of a level camera flying forward over a textured floor, towards a pole, before a wall: every
     pixel on a 3 px grid sees the nearest of the three; the FOE is the image centre. -> (flow, which: 0 floor,

@@ -36,8 +36,12 @@ class HorizonState:
     t_us: int | None = None
 
     def update(self, imu: np.ndarray, axes: tuple[str, str, str], time_constant_ms: float) -> None:
-        """Blend the mean of `imu`'s finite accelerometer samples (IMU_DTYPE) in, weighted by the time they span
-        since the last update against time_constant_ms (0: the newest mean replaces the old)."""
+        """Blend the mean of `imu`'s finite accelerometer samples (IMU_DTYPE) newer than the last update in,
+        weighted by the time they span since it against time_constant_ms (0: the newest mean replaces the old).
+        Older samples are left out: in flight each batch also carries the gyro history of the batches before it,
+        which this state has already blended."""
+        if imu.shape[0] and self.t_us is not None:
+            imu = imu[imu["t_us"] > self.t_us]
         accel = np.stack([imu[name] for name in _ACCEL_FIELDS], axis=1) if imu.shape[0] else np.zeros((0, 3))
         finite = np.isfinite(accel).all(axis=1)
         if not finite.any():
@@ -46,7 +50,7 @@ class HorizonState:
         mean = camera_from_imu(axes) @ accel[finite].mean(axis=0)
         if self.specific_force_cam_mps2 is None or time_constant_ms == 0:
             self.specific_force_cam_mps2, self.t_us = mean, t_us
-        elif t_us > self.t_us:
+        else:
             keep = math.exp(-(t_us - self.t_us) / (time_constant_ms * 1000.0))
             self.specific_force_cam_mps2 = keep * self.specific_force_cam_mps2 + (1.0 - keep) * mean
             self.t_us = t_us
