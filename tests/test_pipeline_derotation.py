@@ -59,6 +59,28 @@ def test_non_finite_samples_are_dropped():
     assert np.allclose(camera_rates_radps(samples, 0, 200, WHOLE_WINDOW), [-1.0, 0.0, 0.0])
 
 
+def test_rates_equal_numpy_means_bit_for_bit():
+    # The kernel sums in sample order as numpy's row mean does: the same float64 bits, stale fallback and drops too.
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(0, 200))
+        samples = imu(rng.integers(0, 100_000, n), *(rng.standard_normal((3, n)) * 10.0 ** rng.uniform(-3, 1)))
+        samples["gy_radps"][rng.random(n) < 0.05] = np.nan
+        t0, t1 = (int(t) for t in np.sort(rng.integers(0, 120_000, 2)))
+        gyro = np.stack([samples[f"g{a}_radps"] for a in "xyz"], axis=1)
+        finite = np.isfinite(gyro).all(axis=1)
+        t_us, gyro = samples["t_us"][finite], gyro[finite]
+        inside = (t_us >= t0) & (t_us <= t1)
+        older = np.flatnonzero((t_us < t0) & (t_us >= t0 - STALE_GYRO_LIMIT_US))
+        if inside.any():
+            want = camera_from_imu(WHOLE_WINDOW.camera_from_imu) @ gyro[inside].mean(axis=0)
+        elif older.size:
+            want = camera_from_imu(WHOLE_WINDOW.camera_from_imu) @ gyro[older[np.argmax(t_us[older])]]
+        else:
+            want = np.zeros(3)
+        assert camera_rates_radps(samples, t0, t1, WHOLE_WINDOW).tobytes() == want.tobytes()
+
+
 def test_bad_window_and_dtype_raise():
     with pytest.raises(ValueError, match="before it starts"):
         camera_rates_radps(empty_imu(), 10, 5, WHOLE_WINDOW)

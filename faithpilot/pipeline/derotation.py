@@ -25,7 +25,6 @@ from faithpilot.types import FLOW_DTYPE, IMU_DTYPE
 STALE_GYRO_LIMIT_US = 50_000
 
 _AXES = {"x": 0, "y": 1, "z": 2}
-_GYRO_FIELDS = ("gx_radps", "gy_radps", "gz_radps")
 
 
 def camera_from_imu(axes: tuple[str, str, str] | list[str]) -> np.ndarray:
@@ -36,7 +35,7 @@ def camera_from_imu(axes: tuple[str, str, str] | list[str]) -> np.ndarray:
         if len(axis) != 2 or axis[0] not in "+-" or axis[1] not in _AXES:
             raise ValueError(f"camera_from_imu: axis {axis!r} must be a sign and an axis, e.g. '-y'")
         matrix[row, _AXES[axis[1]]] = 1.0 if axis[0] == "+" else -1.0
-    if not np.allclose(np.abs(matrix).sum(axis=0), 1.0):
+    if sorted(axis[1] for axis in axes) != sorted(_AXES):
         raise ValueError(f"camera_from_imu: {list(axes)} must name each of x, y, z exactly once")
     return matrix
 
@@ -62,21 +61,43 @@ def camera_rates_radps(imu: np.ndarray, t_start_us: int, t_end_us: int, settings
         return np.zeros(3)
     if settings.gyro_window_us > 0:
         t_start_us = max(t_start_us, t_end_us - settings.gyro_window_us)
-    gyro = np.stack([imu[name] for name in _GYRO_FIELDS], axis=1) if imu.shape[0] else np.zeros((0, 3))
-    finite = np.isfinite(gyro).all(axis=1)
-    if not finite.all():
-        count_drop("imu", "non_finite", int((~finite).sum()))
-    t_us = imu["t_us"][finite]
-    gyro = gyro[finite]
-    inside = (t_us >= t_start_us) & (t_us <= t_end_us)
-    if inside.any():
-        mean_imu = gyro[inside].mean(axis=0)
-    else:
-        older = np.flatnonzero((t_us < t_start_us) & (t_us >= t_start_us - STALE_GYRO_LIMIT_US))
-        if older.size == 0:
-            return np.zeros(3)
-        mean_imu = gyro[older[np.argmax(t_us[older])]]
+    mean_imu = np.zeros(3)
+    non_finite, found = _gyro_mean_kernel(imu["t_us"], imu["gx_radps"], imu["gy_radps"], imu["gz_radps"],
+                                          np.int64(t_start_us), np.int64(t_end_us), np.int64(STALE_GYRO_LIMIT_US),
+                                          mean_imu)
+    if non_finite:
+        count_drop("imu", "non_finite", int(non_finite))
+    if not found:
+        return np.zeros(3)
     return camera_from_imu(settings.camera_from_imu) @ mean_imu
+
+
+@njit
+def _gyro_mean_kernel(t_us, gx, gy, gz, t_start_us, t_end_us, stale_us, mean_out):
+    """Into mean_out the mean rate of the finite samples in [t_start_us, t_end_us] (summed in sample order from 0,
+    as numpy sums the rows of an (n, 3) array), else the rate of the newest finite sample at most stale_us older
+    (the first of equal times). Returns (non-finite samples, whether mean_out was set)."""
+    non_finite = 0
+    inside = 0
+    newest = -1
+    for i in range(t_us.shape[0]):
+        if not (np.isfinite(gx[i]) and np.isfinite(gy[i]) and np.isfinite(gz[i])):
+            non_finite += 1
+            continue
+        t = t_us[i]
+        if t_start_us <= t <= t_end_us:
+            mean_out[0] += gx[i]
+            mean_out[1] += gy[i]
+            mean_out[2] += gz[i]
+            inside += 1
+        elif t_start_us - stale_us <= t < t_start_us and (newest < 0 or t > t_us[newest]):
+            newest = i
+    if inside:
+        for a in range(3):
+            mean_out[a] /= inside
+    elif newest >= 0:
+        mean_out[0], mean_out[1], mean_out[2] = gx[newest], gy[newest], gz[newest]
+    return non_finite, inside > 0 or newest >= 0
 
 
 @njit
@@ -165,9 +186,5 @@ def derotate(flow: np.ndarray, omega_cam_radps: np.ndarray, camera: CameraModel)
     out = flow.copy()
     if flow.shape[0] == 0 or not omega.any():
         return out
-    u = np.ascontiguousarray(out["u"])
-    v = np.ascontiguousarray(out["v"])
-    _derotate_kernel(np.ascontiguousarray(out["x"]), np.ascontiguousarray(out["y"]), u, v, omega, *_intrinsics(camera))
-    out["u"] = u
-    out["v"] = v
+    _derotate_kernel(out["x"], out["y"], out["u"], out["v"], omega, *_intrinsics(camera))  # in place, on the fields
     return out
