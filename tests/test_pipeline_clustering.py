@@ -402,3 +402,31 @@ def test_bench_batch_refuses_a_recording_it_cannot_time(capsys, tmp_path):
     (tmp_path / "events.txt").write_text("0.000 10 10 1\n0.001 11 10 0\n0.030 12 10 1\n")
     assert bench_batch.run(_bench_batch_args(real=str(tmp_path), warmup=2)) == 2
     assert "not more than the 2 of the warm-up" in capsys.readouterr().err
+
+
+def test_candidate_features_are_numpy_s_definition_bit_for_bit():
+    # The kernel sums speeds and TTCs in numpy's pairwise order: the same candidates and float64 features as the
+    # numpy expressions of the docstrings, also for constant speeds and TTCs (std 0), NaNs and ineligible vectors.
+    from faithpilot.pipeline.clustering import candidate_features
+
+    settings = ClusteringSettings()
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        n = int(rng.integers(0, 2000))
+        speed = np.full(n, 5.0) if trial % 4 == 0 else rng.standard_normal(n) * 50.0
+        flow = make_flow(rng.uniform(0, W, n), rng.uniform(0, H, n), speed, rng.standard_normal(n) * 50.0)
+        ttc = np.full(n, 1.5) if trial % 7 == 0 else rng.exponential(2.0, n)
+        ttc[rng.random(n) < 0.1] = np.nan
+        flow["x"][rng.random(n) < 0.02] = np.nan
+        eligible = None if trial % 2 else rng.random(n) < 0.8
+        idx, points = candidate_features(flow, ttc, settings, W, H, eligible)
+        finite = np.flatnonzero(np.isfinite(ttc) & np.isfinite(flow["x"]) & np.isfinite(flow["y"])
+                                & (True if eligible is None else eligible))
+        speeds = np.hypot(flow["u"][finite].astype(float), flow["v"][finite].astype(float))
+        want = finite[speeds <= speeds.mean() + settings.magnitude_outlier_std * speeds.std()] if finite.size else finite
+        t = ttc[want]
+        z = (t - t.mean()) / t.std() if t.size and t.std() > 0.0 else np.zeros_like(t)
+        features = np.column_stack((flow["x"][want].astype(float) / W, settings.y_weight * flow["y"][want].astype(float) / H,
+                                    settings.ttc_weight * z))
+        assert np.array_equal(idx, want)
+        assert points.shape == features.shape and points.tobytes() == features.tobytes()

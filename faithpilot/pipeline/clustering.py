@@ -301,31 +301,102 @@ def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: n
     return out
 
 
-def _candidates(flow: np.ndarray, ttc_s: np.ndarray, magnitude_outlier_std: float,
-                eligible: np.ndarray | None) -> np.ndarray:
-    """Indices of the vectors that may join a cluster: eligible (None: all), finite TTC and position, speed not above
-    mean + k·std."""
-    finite = np.isfinite(ttc_s) & np.isfinite(flow["x"]) & np.isfinite(flow["y"])
-    finite = np.flatnonzero(finite if eligible is None else finite & eligible)
-    if finite.size == 0:
-        return finite
-    speed = np.hypot(flow["u"][finite].astype(np.float64), flow["v"][finite].astype(np.float64))
-    # Inclusive bound so that equal speeds (std = 0) all survive; the reference's strict '<' drops them all.
-    limit = speed.mean() + magnitude_outlier_std * speed.std()
-    return finite[speed <= limit]
+@njit
+def _block_sum(a, lo, n):
+    """Sum of a[lo:lo + n], n <= 128, in numpy's order: one running sum below 8, else 8 interleaved ones."""
+    if n < 8:
+        total = 0.0
+        for i in range(lo, lo + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3], a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    for i in range(lo + 8, lo + n - n % 8, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(lo + n - n % 8, lo + n):
+        total += a[i]
+    return total
 
 
-def features(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float) -> np.ndarray:
-    """(n, 3) float64 points that DBSCAN sees, for the given (already filtered) vectors."""
-    ttc = ttc_s.astype(np.float64)
-    if ttc.size == 0:
-        return np.empty((0, 3))
-    std = ttc.std()
-    z = (ttc - ttc.mean()) / std if std > 0.0 else np.zeros_like(ttc)
-    return np.column_stack(
-        (flow["x"].astype(np.float64) / width_px, settings.y_weight * flow["y"].astype(np.float64) / height_px,
-         settings.ttc_weight * z)
-    )
+@njit
+def _pairwise_sum(a, lo, n):
+    """Sum of a[lo:lo + n] in numpy's order, its pairwise summation: a range over 128 splits at a multiple of 8
+    near its middle, the halves summed alike and added. Without recursion (numba's cache cannot load a recursive
+    kernel): ranges to split and sums to add on explicit stacks."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    todo_lo = np.empty(128, dtype=np.int64)
+    todo_n = np.empty(128, dtype=np.int64)  # -1: add the last two sums
+    sums = np.empty(64)
+    todo_lo[0], todo_n[0] = lo, n
+    pending, n_sums = 1, 0
+    while pending:
+        pending -= 1
+        start, count = todo_lo[pending], todo_n[pending]
+        if count < 0:
+            n_sums -= 1
+            sums[n_sums - 1] += sums[n_sums]
+        elif count <= 128:
+            sums[n_sums] = _block_sum(a, start, count)
+            n_sums += 1
+        else:
+            half = count // 2
+            half -= half % 8
+            todo_n[pending] = -1  # after both halves
+            todo_lo[pending + 1], todo_n[pending + 1] = start + half, count - half
+            todo_lo[pending + 2], todo_n[pending + 2] = start, half  # the left half first
+            pending += 3
+    return sums[0]
+
+
+@njit
+def _mean_std(a, scratch):
+    """(a.mean(), a.std()) of a 1-D float64 array, the same bits as numpy's; scratch: a float64 array as long."""
+    n = a.shape[0]
+    mean = (0.0 + _pairwise_sum(a, 0, n)) / n
+    for i in range(n):
+        scratch[i] = (a[i] - mean) * (a[i] - mean)
+    return mean, np.sqrt((0.0 + _pairwise_sum(scratch, 0, n)) / n)
+
+
+@njit
+def _candidate_features_kernel(x, y, u, v, ttc_s, eligible, magnitude_outlier_std, y_weight, ttc_weight, width_px,
+                               height_px, idx_out, points_out):
+    """Into idx_out the vectors that may join a cluster: eligible, finite TTC and position, speed not above mean +
+    magnitude_outlier_std · std (inclusive, so that equal speeds, std 0, all survive; the reference's strict '<'
+    drops them all); into points_out their DBSCAN features (x/width, y_weight · y/height, ttc_weight · z-scored TTC,
+    0 for a constant TTC). Returns their count."""
+    n = 0
+    for i in range(x.shape[0]):
+        if eligible[i] and np.isfinite(ttc_s[i]) and np.isfinite(x[i]) and np.isfinite(y[i]):
+            idx_out[n] = i
+            n += 1
+    if n == 0:
+        return 0
+    speed = np.empty(n)
+    scratch = np.empty(n)
+    for j in range(n):
+        speed[j] = np.hypot(np.float64(u[idx_out[j]]), np.float64(v[idx_out[j]]))
+    mean, std = _mean_std(speed, scratch)
+    limit = mean + magnitude_outlier_std * std
+    kept = 0
+    for j in range(n):
+        if speed[j] <= limit:
+            idx_out[kept] = idx_out[j]
+            kept += 1
+    if kept == 0:
+        return 0
+    ttc = np.empty(kept)
+    for j in range(kept):
+        ttc[j] = ttc_s[idx_out[j]]
+    mean, std = _mean_std(ttc, scratch)
+    for j in range(kept):
+        i = idx_out[j]
+        points_out[j, 0] = np.float64(x[i]) / width_px
+        points_out[j, 1] = y_weight * np.float64(y[i]) / height_px
+        points_out[j, 2] = ttc_weight * ((ttc[j] - mean) / std if std > 0.0 else 0.0)
+    return kept
 
 
 def _validate(flow: np.ndarray, ttc_s: np.ndarray, eligible: np.ndarray | None, width_px: float,
@@ -344,8 +415,15 @@ def candidate_features(flow: np.ndarray, ttc_s: np.ndarray, settings: Clustering
     """The indices of the vectors that may join a cluster and their (n, 3) DBSCAN features."""
     ttc_s = np.asarray(ttc_s, dtype=np.float64)
     _validate(flow, ttc_s, eligible, width_px, height_px)
-    idx = _candidates(flow, ttc_s, settings.magnitude_outlier_std, eligible)
-    return idx, features(flow[idx], ttc_s[idx], settings, width_px, height_px)
+    n = flow.shape[0]
+    idx = np.empty(n, dtype=np.int64)
+    points = np.empty((n, 3))
+    kept = _candidate_features_kernel(
+        flow["x"], flow["y"], flow["u"], flow["v"], ttc_s, np.ones(n, dtype=bool) if eligible is None else np.asarray(eligible, dtype=bool),
+        float(settings.magnitude_outlier_std), float(settings.y_weight), float(settings.ttc_weight), float(width_px),
+        float(height_px), idx, points,
+    )
+    return idx[:kept], points[:kept]
 
 
 def cluster(flow: np.ndarray, ttc_s: np.ndarray, settings: ClusteringSettings, width_px: float, height_px: float,
