@@ -290,3 +290,27 @@ def test_the_priority_obstacle_is_fitted_unless_it_is_a_silhouette_pair():
     assert obs[0].expansion is None and tuple(fitted[0].expansion) == pytest.approx((CX_PX, 1.0), rel=1e-3)
     assert same(fitted[1:], obs[1:])
     assert same(fit_priority_expansion(obs[1:], flow, labels, fit), obs[1:])  # a pair has its own FOE
+
+
+def test_detect_obstacles_gives_numpy_s_boxes_and_mean_ttcs_bit_for_bit():
+    # The kernel's per-label statistics are numpy's (min/max propagate NaN, the mean sums as add.reduceat does).
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(0, 1500))
+        flow = make_flow(rng.uniform(0, 240, n), rng.uniform(0, 180, n), np.ones(n), np.zeros(n))
+        flow["x"][rng.random(n) < 0.01] = np.nan
+        ttc = rng.exponential(2.0, n)
+        ttc[rng.random(n) < 0.3] = np.nan
+        labels = rng.integers(-1, int(rng.integers(1, 30)), n) * (3 if trial % 2 else 1)
+        want = []
+        for label in np.unique(labels[labels >= 0]):
+            member = labels == label
+            x, y, t = flow["x"][member].astype(float), flow["y"][member].astype(float), ttc[member]
+            finite = np.isfinite(t)
+            mean = np.add.reduceat(np.where(finite, t, 0.0), [0])[0] / finite.sum() if finite.any() else np.nan
+            want.append((int(label), *(float(f.reduce(v)) for v in (x, y) for f in (np.minimum, np.maximum)),
+                         float(mean), int(member.sum())))
+        want.sort(key=lambda row: np.inf if np.isnan(row[5]) else row[5])  # stable: ties and NaNs in label order
+        got = [(c.label, c.box.x_min_px, c.box.x_max_px, c.box.y_min_px, c.box.y_max_px, c.mean_ttc_s, c.size)
+               for c in detect_obstacles(flow, ttc, labels)]
+        assert repr(got) == repr(want)

@@ -15,6 +15,7 @@ import numpy as np
 
 from faithpilot.jit import njit
 from faithpilot.pipeline.settings import ClusteringSettings
+from faithpilot.pipeline.sums import mean_std
 from faithpilot.queues import count_drop
 from faithpilot.types import FLOW_DTYPE
 
@@ -302,65 +303,6 @@ def core_labels_within_eps(points: np.ndarray, cores: np.ndarray, core_labels: n
 
 
 @njit
-def _block_sum(a, lo, n):
-    """Sum of a[lo:lo + n], n <= 128, in numpy's order: one running sum below 8, else 8 interleaved ones."""
-    if n < 8:
-        total = 0.0
-        for i in range(lo, lo + n):
-            total += a[i]
-        return total
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3], a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    for i in range(lo + 8, lo + n - n % 8, 8):
-        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
-        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(lo + n - n % 8, lo + n):
-        total += a[i]
-    return total
-
-
-@njit
-def _pairwise_sum(a, lo, n):
-    """Sum of a[lo:lo + n] in numpy's order, its pairwise summation: a range over 128 splits at a multiple of 8
-    near its middle, the halves summed alike and added. Without recursion (numba's cache cannot load a recursive
-    kernel): ranges to split and sums to add on explicit stacks."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    todo_lo = np.empty(128, dtype=np.int64)
-    todo_n = np.empty(128, dtype=np.int64)  # -1: add the last two sums
-    sums = np.empty(64)
-    todo_lo[0], todo_n[0] = lo, n
-    pending, n_sums = 1, 0
-    while pending:
-        pending -= 1
-        start, count = todo_lo[pending], todo_n[pending]
-        if count < 0:
-            n_sums -= 1
-            sums[n_sums - 1] += sums[n_sums]
-        elif count <= 128:
-            sums[n_sums] = _block_sum(a, start, count)
-            n_sums += 1
-        else:
-            half = count // 2
-            half -= half % 8
-            todo_n[pending] = -1  # after both halves
-            todo_lo[pending + 1], todo_n[pending + 1] = start + half, count - half
-            todo_lo[pending + 2], todo_n[pending + 2] = start, half  # the left half first
-            pending += 3
-    return sums[0]
-
-
-@njit
-def _mean_std(a, scratch):
-    """(a.mean(), a.std()) of a 1-D float64 array, the same bits as numpy's; scratch: a float64 array as long."""
-    n = a.shape[0]
-    mean = (0.0 + _pairwise_sum(a, 0, n)) / n
-    for i in range(n):
-        scratch[i] = (a[i] - mean) * (a[i] - mean)
-    return mean, np.sqrt((0.0 + _pairwise_sum(scratch, 0, n)) / n)
-
-
-@njit
 def _candidate_features_kernel(x, y, u, v, ttc_s, eligible, magnitude_outlier_std, y_weight, ttc_weight, width_px,
                                height_px, idx_out, points_out):
     """Into idx_out the vectors that may join a cluster: eligible, finite TTC and position, speed not above mean +
@@ -378,7 +320,7 @@ def _candidate_features_kernel(x, y, u, v, ttc_s, eligible, magnitude_outlier_st
     scratch = np.empty(n)
     for j in range(n):
         speed[j] = np.hypot(np.float64(u[idx_out[j]]), np.float64(v[idx_out[j]]))
-    mean, std = _mean_std(speed, scratch)
+    mean, std = mean_std(speed, scratch)
     limit = mean + magnitude_outlier_std * std
     kept = 0
     for j in range(n):
@@ -390,7 +332,7 @@ def _candidate_features_kernel(x, y, u, v, ttc_s, eligible, magnitude_outlier_st
     ttc = np.empty(kept)
     for j in range(kept):
         ttc[j] = ttc_s[idx_out[j]]
-    mean, std = _mean_std(ttc, scratch)
+    mean, std = mean_std(ttc, scratch)
     for j in range(kept):
         i = idx_out[j]
         points_out[j, 0] = np.float64(x[i]) / width_px

@@ -11,7 +11,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from faithpilot.jit import njit
 from faithpilot.pipeline.settings import ObstacleSettings
+from faithpilot.pipeline.sums import pairwise_sum
 from faithpilot.types import FLOW_DTYPE
 
 @dataclass(frozen=True)
@@ -115,24 +117,60 @@ def detect_obstacles(flow: np.ndarray, ttc_s: np.ndarray, labels: np.ndarray) ->
     labels = np.asarray(labels)
     if ttc_s.shape != flow.shape or labels.shape != flow.shape:
         raise ValueError(f"detect_obstacles: shapes differ: flow {flow.shape}, ttc_s {ttc_s.shape}, labels {labels.shape}")
-    member = labels >= 0
-    if not member.any():
-        return []
-    lab = labels[member].astype(np.int64)
-    order = np.argsort(lab, kind="stable")
-    lab = lab[order]
-    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
-    x = flow["x"][member][order].astype(np.float64)
-    y = flow["y"][member][order].astype(np.float64)
-    ttc = ttc_s[member][order]
-    finite = np.isfinite(ttc)
-    n_finite = np.add.reduceat(finite.astype(np.int64), starts)
-    ttc_sum = np.add.reduceat(np.where(finite, ttc, 0.0), starts)
-    mean_ttc_s = np.where(n_finite > 0, ttc_sum / np.maximum(n_finite, 1), np.nan)
-    columns = zip(lab[starts].tolist(), np.minimum.reduceat(x, starts).tolist(), np.maximum.reduceat(x, starts).tolist(),
-                  np.minimum.reduceat(y, starts).tolist(), np.maximum.reduceat(y, starts).tolist(), mean_ttc_s.tolist(),
-                  np.diff(np.r_[starts, lab.size]).tolist())
-    return by_priority([Cluster(label, Box(x0, x1, y0, y1), ttc, size) for label, x0, x1, y0, y1, ttc, size in columns])
+    box = np.empty((flow.shape[0], 4))
+    mean_ttc_s = np.empty(flow.shape[0])
+    label = np.empty(flow.shape[0], dtype=np.int64)
+    size = np.empty(flow.shape[0], dtype=np.int64)
+    n = _clusters_kernel(flow["x"], flow["y"], ttc_s, labels.astype(np.int64, copy=False), label, box, mean_ttc_s,
+                         size)
+    columns = zip(label[:n].tolist(), box[:n].tolist(), mean_ttc_s[:n].tolist(), size[:n].tolist())
+    return by_priority([Cluster(lab, Box(*edges), ttc, count) for lab, edges, ttc, count in columns])
+
+
+@njit
+def _clusters_kernel(x, y, ttc_s, labels, label_out, box_out, mean_ttc_out, size_out):
+    """Per label >= 0, ascending: the label, its members' box (x min, x max, y min, y max; NaN if one is NaN), the
+    mean of their finite TTCs (NaN if none; summed in member order as numpy's add.reduceat does) and their count.
+    Returns the number of labels."""
+    members = np.flatnonzero(labels >= 0)
+    order = members[np.argsort(labels[members], kind="mergesort")]
+    ttc = np.empty(order.shape[0])
+    for m in range(order.shape[0]):
+        ttc[m] = ttc_s[order[m]] if np.isfinite(ttc_s[order[m]]) else 0.0
+    n = 0
+    start = 0
+    while start < order.shape[0]:
+        end = start + 1
+        while end < order.shape[0] and labels[order[end]] == labels[order[start]]:
+            end += 1
+        i = order[start]
+        x0 = x1 = np.float64(x[i])
+        y0 = y1 = np.float64(y[i])
+        n_finite = 0
+        for m in range(start, end):
+            i = order[m]
+            x0, x1 = _nan_min(x0, np.float64(x[i])), _nan_max(x1, np.float64(x[i]))
+            y0, y1 = _nan_min(y0, np.float64(y[i])), _nan_max(y1, np.float64(y[i]))
+            n_finite += np.isfinite(ttc_s[i])
+        label_out[n] = labels[order[start]]
+        box_out[n, 0], box_out[n, 1], box_out[n, 2], box_out[n, 3] = x0, x1, y0, y1
+        total = ttc[start] + pairwise_sum(ttc, start + 1, end - start - 1)
+        mean_ttc_out[n] = total / n_finite if n_finite > 0 else np.nan
+        size_out[n] = end - start
+        n += 1
+        start = end
+    return n
+
+
+@njit
+def _nan_min(a, b):
+    """np.minimum's: NaN if either is."""
+    return a if a < b or np.isnan(a) else b
+
+
+@njit
+def _nan_max(a, b):
+    return a if a > b or np.isnan(a) else b
 
 
 def _is_silhouette(ob: Obstacle, max_aspect: float) -> bool:
