@@ -30,6 +30,22 @@ def test_the_window_keeps_the_vectors_of_the_last_window_ms():
     assert np.array_equal(out["t_us"], expected[expected > 46_000])
 
 
+def test_the_window_is_the_masked_concatenation_of_unordered_batches():
+    # Vectors out of time order inside a batch (an old one behind new ones): each kept or cut on its own time, in
+    # batch and vector order, as a mask over the concatenated batches keeps them; a fresh array every push.
+    rng = np.random.default_rng(2)
+    window, kept = FlowWindow(), []
+    for k in range(12):
+        flow = batch(k * 20_000, 8)
+        flow["t_us"] = rng.permutation(flow["t_us"]) - rng.integers(0, 30_000, 8)
+        flow["x"] = rng.random(8)
+        kept.append(flow)
+        out = window.push(flow, 50.0)
+        joined = np.concatenate(kept)
+        expected = joined[joined["t_us"] > int(flow["t_us"].max()) - 50_000]
+        assert out.dtype == FLOW_DTYPE and out.tobytes() == expected.tobytes() and out is not flow
+
+
 def test_an_empty_batch_keeps_the_window_and_a_pause_empties_it():
     window = FlowWindow()
     window.push(batch(0), 100.0)

@@ -19,18 +19,28 @@ class FlowWindow:
     """Recent derotated flow batches; `push` returns the flow of the window ending at the newest vector."""
 
     def __init__(self) -> None:
-        self._batches: deque[np.ndarray] = deque()
+        #: (batch, its oldest and newest event time µs), oldest batch first.
+        self._batches: deque[tuple[np.ndarray, int, int]] = deque()
 
     def push(self, flow: np.ndarray, window_ms: float) -> np.ndarray:
-        """flow itself when window_ms is 0, else every kept vector newer than the newest one minus window_ms."""
+        """flow itself when window_ms is 0, else every kept vector newer than the newest one minus window_ms (a new
+        array, in batch and vector order)."""
         if window_ms <= 0.0:
             return flow
         if flow.size:
-            self._batches.append(flow)
+            t_us = flow["t_us"]
+            self._batches.append((flow, int(t_us.min()), int(t_us.max())))
         if not self._batches:
             return flow
-        start_us = int(self._batches[-1]["t_us"].max()) - round(window_ms * 1000.0)
-        while int(self._batches[0]["t_us"].max()) <= start_us:  # never the newest batch: its newest is in the window
+        start_us = self._batches[-1][2] - round(window_ms * 1000.0)
+        while self._batches[0][2] <= start_us:  # never the newest batch: its newest is in the window
             self._batches.popleft()
-        joined = np.concatenate(self._batches)
-        return joined[joined["t_us"] > start_us]
+        # Whole batches copied as they are; only the oldest ones, which reach back past start_us, masked.
+        parts = [batch if oldest_us > start_us else batch[batch["t_us"] > start_us]
+                 for batch, oldest_us, _ in self._batches]
+        joined = np.empty(sum(part.size for part in parts), dtype=parts[-1].dtype)
+        end = 0
+        for part in parts:
+            joined[end:end + part.size] = part
+            end += part.size
+        return joined
