@@ -31,6 +31,9 @@ _CELL_MARGIN = 1.0 + 1e-6
 #: The 27 cell offsets of a query's neighbourhood, its own cell first (most hits are there).
 _OFFSETS = np.array(sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)),
                            key=lambda o: o != (0, 0, 0)), dtype=np.int64)
+#: Its own cell and the 13 offsets after it in key order ((c0 * d1 + c1) * d2 + c2): every pair of neighbouring
+#: cells once.
+_FORWARD_OFFSETS = np.array([o for o in _OFFSETS if tuple(o) >= (0, 0, 0)], dtype=np.int64)
 
 
 @njit
@@ -63,23 +66,31 @@ def _grid(points, eps):
         c1 = np.int64((points[j, 1] - lo[1]) / cell[1])
         c2 = np.int64((points[j, 2] - lo[2]) / cell[2])
         keys[j] = (c0 * dims[1] + c1) * dims[2] + c2
-    order = np.argsort(keys, kind="mergesort")
+    # A counting sort by key (stable, as a merge sort; linear: the keys are below the grid's cell count).
+    slot = np.zeros(dims[0] * dims[1] * dims[2], dtype=np.int64)
+    for j in range(n):
+        slot[keys[j]] += 1
     n_cells = 0
-    for m in range(n):
-        if m == 0 or keys[order[m]] != keys[order[m - 1]]:
-            n_cells += 1
+    for key in range(slot.shape[0]):
+        n_cells += slot[key] > 0
     cell_keys = np.empty(n_cells, dtype=np.int64)
     cell_start = np.empty(n_cells + 1, dtype=np.int64)
-    k = -1
-    for m in range(n):
-        if m == 0 or keys[order[m]] != keys[order[m - 1]]:
+    k = 0
+    cell_start[0] = 0
+    for key in range(slot.shape[0]):
+        if slot[key] > 0:
+            cell_keys[k] = key
+            cell_start[k + 1] = cell_start[k] + slot[key]
+            slot[key] = k
             k += 1
-            cell_keys[k] = keys[order[m]]
-            cell_start[k] = m
-    cell_start[n_cells] = n
-    slot = np.full(dims[0] * dims[1] * dims[2], -1, dtype=np.int64)
-    for k in range(n_cells):
-        slot[cell_keys[k]] = k
+        else:
+            slot[key] = -1
+    order = np.empty(n, dtype=np.int64)
+    filled = cell_start[:-1].copy()
+    for j in range(n):
+        k = slot[keys[j]]
+        order[filled[k]] = j
+        filled[k] += 1
     return lo, cell, dims, order, cell_keys, cell_start, slot
 
 
@@ -97,25 +108,15 @@ def _cell_of(p0, p1, p2, lo, cell, dims):
 
 
 @njit
-def _occupied_cell(q0, q1, q2, offset, dims, slot):
-    """The index of the occupied cell at grid coordinates q + offset, or -1 (empty or outside the grid)."""
-    c0, c1, c2 = q0 + offset[0], q1 + offset[1], q2 + offset[2]
+def _occupied_cell(q0, q1, q2, offsets, o, dims, slot):
+    """The index of the occupied cell at grid coordinates q + offsets[o], or -1 (empty or outside the grid).
+
+    offsets and o, not the row offsets[o]: a row is an array view, whose reference counting cost more than the
+    whole lookup (half of the DBSCAN kernel's time on a real batch)."""
+    c0, c1, c2 = q0 + offsets[o, 0], q1 + offsets[o, 1], q2 + offsets[o, 2]
     if c0 < 0 or c1 < 0 or c2 < 0 or c0 >= dims[0] or c1 >= dims[1] or c2 >= dims[2]:
         return -1
     return slot[(c0 * dims[1] + c1) * dims[2] + c2]
-
-
-@njit
-def _neighbour_cells(p0, p1, p2, lo, cell, dims, slot, offsets, out):
-    """Fill out with the indices of the occupied cells around point p, own cell first; their count."""
-    q0, q1, q2, inside = _cell_of(p0, p1, p2, lo, cell, dims)
-    count = 0
-    for o in range(offsets.shape[0] if inside else 0):
-        k = _occupied_cell(q0, q1, q2, offsets[o], dims, slot)
-        if k >= 0:
-            out[count] = k
-            count += 1
-    return count
 
 
 @njit
@@ -124,23 +125,6 @@ def _find(parent, i):
         parent[i] = parent[parent[i]]  # path halving
         i = parent[i]
     return i
-
-
-_NO_CORE, _MIXED = -1, -2
-
-
-@njit
-def _cell_root(parent, core, cell_start, k):
-    """The union-find root all core points of cell k share; _NO_CORE if it has none, _MIXED if they differ."""
-    root = _NO_CORE
-    for s in range(cell_start[k], cell_start[k + 1]):
-        if core[s]:
-            r = _find(parent, s)
-            if root == _NO_CORE:
-                root = r
-            elif r != root:
-                return _MIXED
-    return root
 
 
 @njit
@@ -157,85 +141,81 @@ def _dbscan_kernel(points, eps, min_samples, offsets, labels, is_core):
     # Work in cell order (each cell's points contiguous); s is a point's position in that order.
     ps = np.empty((n, 3))
     for s in range(n):
-        ps[s] = points[order[s]]
+        for a in range(3):  # scalars: a row view's reference counting costs more than its copy
+            ps[s, a] = points[order[s], a]
+    # Per occupied cell the occupied cells at its forward offsets: itself and the later half of its 26 neighbours.
     neighbours = np.empty((n_cells, offsets.shape[0]), dtype=np.int64)
-    n_neighbours = np.empty(n_cells, dtype=np.int64)
+    n_neighbours = np.zeros(n_cells, dtype=np.int64)
+    bound = 0  # pairs to test
     for k in range(n_cells):
-        s = cell_start[k]
-        n_neighbours[k] = _neighbour_cells(ps[s, 0], ps[s, 1], ps[s, 2], lo, cell, dims, slot, offsets, neighbours[k])
+        key = cell_keys[k]
+        q0, q1, q2 = key // (dims[1] * dims[2]), key // dims[2] % dims[1], key % dims[2]
+        size = cell_start[k + 1] - cell_start[k]
+        for o in range(offsets.shape[0]):
+            kk = _occupied_cell(q0, q1, q2, offsets, o, dims, slot)
+            if kk >= 0:
+                neighbours[k, n_neighbours[k]] = kk
+                n_neighbours[k] += 1
+                bound += size * (size - 1) // 2 if kk == k else size * (cell_start[kk + 1] - cell_start[kk])
+    # Every unordered pair within eps once, cell pair by cell pair (each point's eps-ball lies in its 27 cells):
+    # its two points' neighbour counts, and the pair kept for the clusters and their borders. The distance is
+    # symmetric in IEEE arithmetic (a - b = -(b - a)), so one evaluation serves both points.
+    pair_s = np.empty(bound, dtype=np.int32)
+    pair_t = np.empty(bound, dtype=np.int32)
+    n_pairs = 0
     eps2 = eps * eps
-    core = np.zeros(n, dtype=np.bool_)
-    for k in range(n_cells):
-        for s in range(cell_start[k], cell_start[k + 1]):
-            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
-            count = 0
-            for b in range(n_neighbours[k]):
-                kk = neighbours[k, b]
-                for t in range(cell_start[kk], cell_start[kk + 1]):
-                    d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
-                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
-                        count += 1
-                if count >= min_samples:
-                    break
-            core[s] = count >= min_samples
-    # Core points within eps of each other share a cluster: union-find over the core pairs, cell pair by cell pair
-    # (each unordered pair once), skipping a pair whose cores already all share one root (most, inside a cluster).
-    parent = np.arange(n)
+    count = np.zeros(n, dtype=np.int64)
+    for s in range(n):
+        d0, d1, d2 = ps[s, 0] - ps[s, 0], ps[s, 1] - ps[s, 1], ps[s, 2] - ps[s, 2]
+        count[s] = d0 * d0 + d1 * d1 + d2 * d2 <= eps2  # itself (not a NaN point)
     for k in range(n_cells):
         for b in range(n_neighbours[k]):
             kk = neighbours[k, b]
-            if kk < k:
-                continue
-            root, other = _cell_root(parent, core, cell_start, k), _cell_root(parent, core, cell_start, kk)
-            if root == _NO_CORE or other == _NO_CORE or (root >= 0 and root == other):
+            if kk < k:  # never (forward cells only), but the bound lets LLVM drop the negative-index checks: 2x faster
                 continue
             for s in range(cell_start[k], cell_start[k + 1]):
-                if not core[s] or (other >= 0 and _find(parent, s) == _find(parent, other)):
-                    continue  # not core, or already joined to every core of kk (they shared one root)
                 p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
-                joined = False
                 for t in range(s + 1 if kk == k else cell_start[kk], cell_start[kk + 1]):
                     d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
-                    if core[t] and d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
-                        ra, rb = _find(parent, s), _find(parent, t)
-                        if ra != rb:
-                            parent[max(ra, rb)] = min(ra, rb)
-                            joined = True
-                if joined:  # the pair may be one component now (in a dense blob, after its first point)
-                    root = _cell_root(parent, core, cell_start, k)
-                    if root >= 0 and root == _cell_root(parent, core, cell_start, kk):
-                        break
+                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2:
+                        count[s] += 1
+                        count[t] += 1
+                        pair_s[n_pairs] = s
+                        pair_t[n_pairs] = t
+                        n_pairs += 1
+    core = count >= min_samples
+    # Core points within eps of each other share a cluster: union-find over the core pairs.
+    parent = np.arange(n)
+    for e in range(n_pairs):
+        s, t = pair_s[e], pair_t[e]
+        if core[s] and core[t]:
+            ra, rb = _find(parent, s), _find(parent, t)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
     position = np.empty(n, dtype=np.int64)
     for s in range(n):
         position[order[s]] = s
     root_label = np.full(n, NOISE, dtype=np.int64)
+    label_at = np.full(n, NOISE, dtype=np.int64)  # by position in cell order
     n_clusters = 0
     for i in range(n):
         s = position[i]
         is_core[i] = core[s]
-        labels[i] = NOISE
         if core[s]:
             r = _find(parent, s)
             if root_label[r] == NOISE:
                 root_label[r] = n_clusters
                 n_clusters += 1
-            labels[i] = root_label[r]
-    for k in range(n_cells):
-        for s in range(cell_start[k], cell_start[k + 1]):
-            if core[s]:
-                continue
-            p0, p1, p2 = ps[s, 0], ps[s, 1], ps[s, 2]
-            best = NOISE
-            for b in range(n_neighbours[k]):
-                kk = neighbours[k, b]
-                for t in range(cell_start[kk], cell_start[kk + 1]):
-                    if not core[t]:
-                        continue
-                    d0, d1, d2 = p0 - ps[t, 0], p1 - ps[t, 1], p2 - ps[t, 2]
-                    label = labels[order[t]]
-                    if d0 * d0 + d1 * d1 + d2 * d2 <= eps2 and (best == NOISE or label < best):
-                        best = label
-            labels[order[s]] = best
+            label_at[s] = root_label[r]
+    # A border point takes the lowest label among its core neighbours.
+    for e in range(n_pairs):
+        s, t = pair_s[e], pair_t[e]
+        if core[s] != core[t]:
+            border, label = (t, label_at[s]) if core[s] else (s, label_at[t])
+            if label_at[border] == NOISE or label < label_at[border]:
+                label_at[border] = label
+    for s in range(n):
+        labels[order[s]] = label_at[s]
 
 
 def dbscan(points: np.ndarray, eps: float, min_samples: int, backend: str = "grid") -> tuple[np.ndarray, np.ndarray]:
@@ -259,7 +239,7 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, backend: str = "gri
         db = DBSCAN(eps=eps, min_samples=min_samples, algorithm="ball_tree").fit(points)
         core[db.core_sample_indices_] = True
         return db.labels_.astype(np.int64), core
-    _dbscan_kernel(points, float(eps), np.int64(min_samples), _OFFSETS, labels, core)
+    _dbscan_kernel(points, float(eps), np.int64(min_samples), _FORWARD_OFFSETS, labels, core)
     return labels, core
 
 
@@ -278,7 +258,7 @@ def _core_within_eps_kernel(points, cores, core_labels, eps, offsets, out):
         label = NOISE
         # Cell by cell, stopping at the first hit: most points have one in their own cell.
         for o in range(offsets.shape[0] if inside else 0):
-            k = _occupied_cell(q0, q1, q2, offsets[o], dims, slot)
+            k = _occupied_cell(q0, q1, q2, offsets, o, dims, slot)
             if k < 0:
                 continue
             for m in range(cell_start[k], cell_start[k + 1]):
