@@ -314,3 +314,27 @@ def test_detect_obstacles_gives_numpy_s_boxes_and_mean_ttcs_bit_for_bit():
         got = [(c.label, c.box.x_min_px, c.box.x_max_px, c.box.y_min_px, c.box.y_max_px, c.mean_ttc_s, c.size)
                for c in detect_obstacles(flow, ttc, labels)]
         assert repr(got) == repr(want)
+
+
+def test_fit_expansion_is_three_numpy_least_squares_fits_bit_for_bit():
+    # The kernel's fits (numba's lstsq, its median) give the bits of the numpy definition in the docstring.
+    def reference(x, u, min_vectors):
+        if x.size < max(min_vectors, 2):
+            return None
+        design, kept = np.column_stack((x, np.ones_like(x))), np.ones(x.size, dtype=bool)
+        for refit in range(3):
+            if refit:
+                residual = np.abs(u - (rate * x + offset))
+                kept = residual <= 3.0 * 1.4826 * np.median(residual[kept]) + 1e-9
+            if np.count_nonzero(kept) < 2 or np.ptp(x[kept]) == 0.0:
+                return None
+            (rate, offset), *_ = np.linalg.lstsq(design[kept], u[kept], rcond=None)
+        return Expansion(np.nan, np.inf) if not rate > 1e-6 else Expansion(float(-offset / rate), float(1.0 / rate))
+
+    rng = np.random.default_rng(6)
+    for trial in range(500):
+        n = int(rng.integers(0, 300))
+        x = rng.uniform(0, 240, n) if trial % 3 else np.round(rng.uniform(0, 24, n)) * 10.0
+        u = (x - rng.uniform(-50, 300)) / rng.uniform(-3, 5) + rng.standard_normal(n) * rng.uniform(0, 30)
+        u[rng.random(n) < 0.1] *= 20.0
+        assert repr(fit_expansion(x, u, 10)) == repr(reference(x, u, 10))

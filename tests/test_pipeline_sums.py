@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from faithpilot.pipeline.sums import mean_std, pairwise_sum
+from faithpilot.pipeline.sums import mean_std, median, pairwise_sum
 
 
 def arrays(rng, count):
@@ -25,3 +25,13 @@ def test_a_segment_sum_is_add_reduceat_s():
         ends = np.r_[starts[1:], a.size]
         got = [a[s] + pairwise_sum(a, s + 1, e - s - 1) for s, e in zip(starts, ends)]
         assert np.array_equal(got, np.add.reduceat(a, starts))
+
+
+def test_the_median_is_numpy_s_with_ties_signed_zeros_and_nans():
+    rng = np.random.default_rng(2)
+    for trial, a in enumerate(arrays(rng, 600)):
+        a = np.round(a, 1) if trial % 3 == 0 else a
+        a[rng.random(a.size) < (0.3 if trial % 5 == 0 else 0.0)] = -0.0
+        if trial % 50 == 0:
+            a[0] = np.nan
+        assert np.array(median(a)).tobytes() == np.array(np.median(a)).tobytes()

@@ -13,7 +13,7 @@ import numpy as np
 
 from faithpilot.jit import njit
 from faithpilot.pipeline.settings import ObstacleSettings
-from faithpilot.pipeline.sums import pairwise_sum
+from faithpilot.pipeline.sums import median, pairwise_sum
 from faithpilot.types import FLOW_DTYPE
 
 @dataclass(frozen=True)
@@ -133,7 +133,14 @@ def _clusters_kernel(x, y, ttc_s, labels, label_out, box_out, mean_ttc_out, size
     mean of their finite TTCs (NaN if none; summed in member order as numpy's add.reduceat does) and their count.
     Returns the number of labels."""
     members = np.flatnonzero(labels >= 0)
-    order = members[np.argsort(labels[members], kind="mergesort")]
+    order = members[np.argsort(labels[members])]
+    start = 0
+    while start < order.shape[0]:  # each label's members in index order: a stable sort (numba's merge sort is slow)
+        end = start + 1
+        while end < order.shape[0] and labels[order[end]] == labels[order[start]]:
+            end += 1
+        order[start:end] = np.sort(order[start:end])
+        start = end
     ttc = np.empty(order.shape[0])
     for m in range(order.shape[0]):
         ttc[m] = ttc_s[order[m]] if np.isfinite(ttc_s[order[m]]) else 0.0
@@ -184,7 +191,7 @@ def _edge_motion(x_px: np.ndarray, u_px_per_s: np.ndarray, labels: np.ndarray, l
     member = labels == label
     if np.count_nonzero(member) < min_vectors:
         return None
-    return float(x_px[member].mean()), float(np.median(u_px_per_s[member]))
+    return float(x_px[member].mean()), float(median(u_px_per_s[member]))
 
 
 def pair_expansion(a: tuple[float, float], b: tuple[float, float]) -> Expansion | None:
@@ -223,18 +230,47 @@ def fit_expansion(x_px: np.ndarray, u_px_per_s: np.ndarray, min_vectors: int) ->
     """
     if x_px.size < max(min_vectors, 2):
         return None
-    design = np.column_stack((x_px, np.ones_like(x_px)))
-    kept = np.ones(x_px.size, dtype=bool)
-    for refit in range(3):
-        if refit:
-            residual = np.abs(u_px_per_s - (rate_per_s * x_px + offset_px_per_s))
-            kept = residual <= 3.0 * 1.4826 * np.median(residual[kept]) + 1e-9
-        if np.count_nonzero(kept) < 2 or np.ptp(x_px[kept]) == 0.0:
-            return None
-        (rate_per_s, offset_px_per_s), *_ = np.linalg.lstsq(design[kept], u_px_per_s[kept], rcond=None)
+    fitted, rate_per_s, offset_px_per_s = _fit_expansion_kernel(np.ascontiguousarray(x_px, dtype=np.float64),
+                                                                np.ascontiguousarray(u_px_per_s, dtype=np.float64))
+    if not fitted:
+        return None
     if not rate_per_s > 1e-6:  # a TTC beyond 10^6 s is no approach
         return Expansion(math.nan, math.inf)
     return Expansion(float(-offset_px_per_s / rate_per_s), float(1.0 / rate_per_s))
+
+
+@njit
+def _fit_expansion_kernel(x_px, u_px_per_s):
+    """fit_expansion's three least-squares fits (numba's lstsq is LAPACK's gelsd, as numpy's: the same bits, with
+    numpy's default rcond, machine epsilon times the row count): (fitted, rate 1/s, offset px/s); not fitted when
+    fewer than two vectors are kept or their x are all equal."""
+    n = x_px.shape[0]
+    kept = np.ones(n, dtype=np.bool_)
+    residual = np.empty(n)
+    rate_per_s = offset_px_per_s = 0.0
+    for refit in range(3):
+        if refit:
+            for i in range(n):
+                residual[i] = abs(u_px_per_s[i] - (rate_per_s * x_px[i] + offset_px_per_s))
+            limit = 3.0 * 1.4826 * median(residual[kept]) + 1e-9
+            for i in range(n):
+                kept[i] = residual[i] <= limit
+        m = np.count_nonzero(kept)
+        if m < 2:
+            return False, 0.0, 0.0
+        design = np.ones((m, 2))
+        u = np.empty(m)
+        j = 0
+        for i in range(n):
+            if kept[i]:
+                design[j, 0] = x_px[i]
+                u[j] = u_px_per_s[i]
+                j += 1
+        if design[:, 0].max() - design[:, 0].min() == 0.0:
+            return False, 0.0, 0.0
+        solution = np.linalg.lstsq(design, u, np.finfo(np.float64).eps * m)[0]
+        rate_per_s, offset_px_per_s = solution[0], solution[1]
+    return True, rate_per_s, offset_px_per_s
 
 
 def fit_priority_expansion(obstacles: list[Obstacle], flow: np.ndarray, labels: np.ndarray,
@@ -335,7 +371,7 @@ def _loose_edge_pair(silhouette: Obstacle, motion: tuple[float, float] | None,
     y_col = y_px[column]
     if float(y_col.max() - y_col.min()) < settings.silhouette_loose_edge_min_spread * box.height_px:
         return None
-    column_u_px_per_s = float(np.median(u_px_per_s[column]))
+    column_u_px_per_s = float(median(u_px_per_s[column]))
     if abs(column_u_px_per_s) > settings.silhouette_loose_edge_max_speed_ratio * abs(motion[1]):
         return None  # a column that fast is another edge (which would form a cluster of its own), not the slow one
     expansion = pair_expansion(motion, (float(x_px[column].mean()), column_u_px_per_s))

@@ -65,3 +65,17 @@ def mean_std(a, scratch):
     for i in range(n):
         scratch[i] = (a[i] - mean) * (a[i] - mean)
     return mean, np.sqrt((0.0 + pairwise_sum(scratch, 0, n)) / n)
+
+
+@njit
+def median(a):
+    """np.median of a non-empty 1-D float64 array, the same bits: the middle value, or the two middle ones summed,
+    divided by their count as numpy's mean does (so a -0.0 comes out 0.0); NaN if any value is NaN."""
+    ordered = np.sort(a)  # NaNs last
+    n = ordered.shape[0]
+    if np.isnan(ordered[n - 1]):
+        return np.nan
+    half = n // 2
+    if n % 2:
+        return (0.0 + ordered[half]) / 1.0
+    return ((0.0 + ordered[half - 1]) + ordered[half]) / 2.0
