@@ -92,16 +92,23 @@ def _filter_kernel(t_us, x, y, last_t_us, refractory_us, window_us, keep):
         if window_us <= 0:
             keep[i] = True
             continue
-        supported = False
-        for nx in range(max(xi - 1, 0), min(xi + 2, width)):
-            for ny in range(max(yi - 1, 0), min(yi + 2, height)):
-                if nx == xi and ny == yi:
-                    continue
-                s = last_t_us[nx, ny]
-                if s != NEVER_US and t - s <= window_us:
-                    supported = True
-        keep[i] = supported
+        keep[i] = _supported(last_t_us, xi, yi, t, window_us)
     return out_of_range
+
+
+@njit
+def _supported(last_t_us, xi, yi, t, window_us):
+    """Whether one of the 8 neighbours of pixel (xi, yi) fired within window_us before t; the first one found
+    answers (most events are supported: the later rows of the map, often not in the cache, are then not read)."""
+    width, height = last_t_us.shape
+    for nx in range(max(xi - 1, 0), min(xi + 2, width)):
+        for ny in range(max(yi - 1, 0), min(yi + 2, height)):
+            if nx == xi and ny == yi:
+                continue
+            s = last_t_us[nx, ny]
+            if s != NEVER_US and t - s <= window_us:
+                return True
+    return False
 
 
 def filter_noise(events: np.ndarray, state: NoiseState, settings: NoiseSettings) -> np.ndarray:
