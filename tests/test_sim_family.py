@@ -122,12 +122,12 @@ def test_family_settings_refuse_reversed_or_out_of_range_bounds():
         SceneFamilySettings(light_brightness_range=(0.5, 1.5))
 
 
-def _outcome(kind, started, width_m, polarity, speed_mps, wall_s=math.nan, second="none"):
+def _outcome(kind, started, width_m, polarity, speed_mps, wall_s=math.nan, second="none", offset_m=0.0):
     """A trial's outcome: a collision course avoided (started) or hit, a near pass with an avoidance (started) or
     without."""
     verdict = "avoided" if started else "collided" if kind == "collision" else "no decision"
     return TrialOutcome(index=0, kind=kind, low_texture=False, verdict=verdict, avoid_started=started, min_distance_m=1.0,
-                        lateral_offset_m=0.0, speed_mps=speed_mps, heading_deg=0.0, flight_s=3.0, wall_s=10.0,
+                        lateral_offset_m=offset_m, speed_mps=speed_mps, heading_deg=0.0, flight_s=3.0, wall_s=10.0,
                         end_reason="", first_avoid_distance_m=1.5 if started else math.nan, first_avoid_cause="",
                         first_avoid_wall_s=wall_s, seed=100, family="textured", pole_diameter_m=width_m,
                         polarity=polarity, second_obstacle=second)
@@ -136,11 +136,13 @@ def _outcome(kind, started, width_m, polarity, speed_mps, wall_s=math.nan, secon
 def test_the_breakdown_counts_each_bin_against_truth():
     outcomes = [
         _outcome("collision", True, 0.3, "dark-on-light", 0.6),
-        _outcome("collision", False, 0.35, "light-on-dark", 2.5, second="behind"),  # 2.5: the last bin, inclusive
-        _outcome("collision", True, 1.0, "light-on-dark", 1.2),
-        _outcome("near_pass", True, 0.9, "dark-on-light", 1.2),  # misread
-        _outcome("near_pass", True, 0.5, "dark-on-light", 1.6, wall_s=1.0),  # a wall 1 s ahead: due, not misread
-        _outcome("near_pass", False, 0.45, "light-on-dark", 1.9),
+        # 2.5: the last bin, inclusive; 0.3 m from the axis of a 0.35 m pole: 0.125 m beside its edge, grazing it
+        _outcome("collision", False, 0.35, "light-on-dark", 2.5, second="behind", offset_m=0.3),
+        _outcome("collision", True, 1.0, "light-on-dark", 1.2, offset_m=-0.45),
+        _outcome("near_pass", True, 0.9, "dark-on-light", 1.2, offset_m=1.2),  # misread
+        # a wall 1 s ahead: due, not misread
+        _outcome("near_pass", True, 0.5, "dark-on-light", 1.6, wall_s=1.0, offset_m=0.9),
+        _outcome("near_pass", False, 0.45, "light-on-dark", 1.9, offset_m=-1.5),
     ]
     lines = breakdown_lines(outcomes, 2.5)
     assert lines[0] == ("  by pole width, m: 0.2-0.4: 1/2 avoided, 0/0 misread; 0.4-0.6: 0/0 avoided, 0/2 misread; "
@@ -150,6 +152,9 @@ def test_the_breakdown_counts_each_bin_against_truth():
     assert lines[2] == ("  by speed, m/s: 0.5-1: 1/1 avoided, 0/0 misread; 1-1.5: 1/1 avoided, 1/1 misread; "
                         "1.5-2: 0/0 avoided, 0/2 misread; 2-2.5: 0/1 avoided, 0/0 misread")
     assert lines[3] == "  by second pole: behind: 0/1 avoided, 0/0 misread; none: 2/2 avoided, 1/3 misread"
+    assert lines[4] == ("  by course beside the pole's edge, m: -0.5-0: 2/2 avoided, 0/0 misread; 0-0.25: 0/1 "
+                        "avoided, 0/0 misread; 0.25-0.75: 0/0 avoided, 0/1 misread; 0.75-1.25: 0/0 avoided, 1/1 "
+                        "misread; 1.25-1.75: 0/0 avoided, 0/1 misread")
     assert held_out_lines(outcomes, 2.5) == [
         "  held-out goal: >= 97 % avoided (here 2/3 = 66.7 %), <= 3 % of near passes misread (here 1/3 = 33.3 %)"]
 

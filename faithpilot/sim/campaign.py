@@ -40,6 +40,8 @@ BREAKDOWNS = (
     ("contrast polarity", "polarity", None),
     ("speed, m/s", "speed_mps", (0.5, 1.0, 1.5, 2.0, 2.5)),
     ("second pole", "second_obstacle", None),
+    # below 0 through the pole, up to the vehicle's half-width (0.25 m) grazing it, a near pass from about 0.55 m
+    ("course beside the pole's edge, m", "edge_offset_m", (-0.5, 0.0, 0.25, 0.75, 1.25, 1.75)),
 )
 
 
@@ -71,6 +73,11 @@ class TrialOutcome:
     pole_diameter_m: float = math.nan
     polarity: str = ""
     second_obstacle: str = "none"
+
+    @property
+    def edge_offset_m(self) -> float:
+        """How far beside the first pole's surface the straight course runs, m (negative: through the pole)."""
+        return abs(self.lateral_offset_m) - 0.5 * self.pole_diameter_m
 
 
 def run_trial(config: SimConfig, seed: int, index: int, low_texture: bool, family: str = "") -> TrialOutcome:
