@@ -214,10 +214,21 @@ def pair_expansion(a: tuple[float, float], b: tuple[float, float]) -> Expansion 
 def _vertical_edge_vectors(flow: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(x px, y px, u px/s, label) of the vectors on vertical edges, |u| > 2 |v|: their normal flow is the
     horizontal flow, whose magnitude locates the FOE in x."""
-    u = flow["u"].astype(np.float64)
-    on_edge = np.abs(u) > 2.0 * np.abs(flow["v"].astype(np.float64))
-    return (flow["x"][on_edge].astype(np.float64), flow["y"][on_edge].astype(np.float64), u[on_edge],
-            labels[on_edge])
+    x_edge, y_edge, u_edge = (np.empty(flow.shape[0]) for _ in range(3))
+    labels_edge = np.empty(flow.shape[0], dtype=np.int64)
+    n = _vertical_edge_kernel(flow["x"], flow["y"], flow["u"], flow["v"], labels, x_edge, y_edge, u_edge, labels_edge)
+    return x_edge[:n], y_edge[:n], u_edge[:n], labels_edge[:n]
+
+
+@njit
+def _vertical_edge_kernel(x, y, u, v, labels, x_out, y_out, u_out, labels_out):
+    n = 0
+    for i in range(x.shape[0]):
+        ui = np.float64(u[i])
+        if abs(ui) > 2.0 * abs(np.float64(v[i])):
+            x_out[n], y_out[n], u_out[n], labels_out[n] = x[i], y[i], ui, labels[i]
+            n += 1
+    return n
 
 
 def fit_expansion(x_px: np.ndarray, u_px_per_s: np.ndarray, min_vectors: int) -> Expansion | None:
@@ -280,9 +291,9 @@ def fit_priority_expansion(obstacles: list[Obstacle], flow: np.ndarray, labels: 
     decision, so only it is fitted."""
     if not settings.fit_cluster_expansion or not obstacles or not isinstance(obstacles[0], Cluster):
         return list(obstacles)
-    member = labels == obstacles[0].label
-    x_edge, _, u_edge, _ = _vertical_edge_vectors(flow[member], labels[member])
-    fit = fit_expansion(x_edge, u_edge, settings.fit_min_vectors)
+    x_edge, _, u_edge, labels_edge = _vertical_edge_vectors(flow, labels)
+    member = labels_edge == obstacles[0].label
+    fit = fit_expansion(x_edge[member], u_edge[member], settings.fit_min_vectors)
     return list(obstacles) if fit is None else [replace(obstacles[0], expansion=fit), *obstacles[1:]]
 
 
