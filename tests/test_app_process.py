@@ -39,6 +39,13 @@ def communicate_or_dump(proc, timeout_s):
         pytest.fail(f"no exit within {timeout_s} s; the stacks at SIGABRT:\n{err[-6000:]}")
 
 
+async def abort_with_stacks(proc, why):
+    """Fail the test with the child's every thread's stack: SIGABRT makes its faulthandler print them."""
+    proc.send_signal(signal.SIGABRT)
+    _, err = await asyncio.wait_for(proc.communicate(), 10)
+    pytest.fail(f"{why}; the stacks at SIGABRT:\n{err.decode()[-6000:]}")
+
+
 def records(log_path):
     if not log_path.exists():
         return []
@@ -131,7 +138,7 @@ def test_sigterm_against_the_twins_stops_the_override_at_the_simulated_inav(tmp_
         tfmini = TfminiTwin(lambda: 1.0)
         cfg = tmp_path / "twins.toml"
         cfg.write_text(f'[drivers.flight_controller]\nport = "{inav.path}"\n[drivers.tfmini]\nport = "{tfmini.start()}"\n')
-        env = {**os.environ, "PYTHONPATH": str(TESTS)}
+        env = {**os.environ, "PYTHONPATH": str(TESTS), "PYTHONFAULTHANDLER": "1"}
         env.pop("NOTIFY_SOCKET", None)
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "faithpilot", "run", "--config", str(cfg), "--devices", "test_app_fakes:twin_devices",
@@ -140,12 +147,19 @@ def test_sigterm_against_the_twins_stops_the_override_at_the_simulated_inav(tmp_
             frames = lambda: [c.t_s for c in list(inav.commands) if c.name == MSP_SET_RAW_RC]
             deadline = time.monotonic() + 30
             while len(frames()) < 60:  # iNav engages the override after 0.7 s of valid frames
-                assert proc.returncode is None and time.monotonic() < deadline, "the process never flew the twin"
+                if proc.returncode is not None:
+                    _, err = await proc.communicate()
+                    pytest.fail(f"the process exited {proc.returncode} before it flew the twin:\n{err.decode()[-3000:]}")
+                if time.monotonic() > deadline:
+                    await abort_with_stacks(proc, "the process never flew the twin in 30 s")
                 await asyncio.sleep(0.05)
             assert inav.override_active and inav.flying.pitch_us == 1600  # iNav flies our cruise pitch
             sigterm_s = time.monotonic()
             proc.send_signal(signal.SIGTERM)
-            _, err = await asyncio.wait_for(proc.communicate(), 20)
+            try:
+                _, err = await asyncio.wait_for(proc.communicate(), 20)
+            except asyncio.TimeoutError:
+                await abort_with_stacks(proc, "no exit within 20 s of SIGTERM")
             await asyncio.sleep(1.2)  # iNav's override timeout (~0.9 s) passes
             return proc.returncode, err.decode(), sigterm_s, frames(), inav.flying, inav.override_active
         finally:
