@@ -36,7 +36,7 @@ class FlowWindow:
         while self._batches[0][2] <= start_us:  # never the newest batch: its newest is in the window
             self._batches.popleft()
         # Whole batches copied as they are; only the oldest ones, which reach back past start_us, masked.
-        parts = [batch if oldest_us > start_us else batch[batch["t_us"] > start_us]
+        parts = [batch if oldest_us > start_us else batch.take(np.flatnonzero(batch["t_us"] > start_us))
                  for batch, oldest_us, _ in self._batches]
         joined = np.empty(sum(part.size for part in parts), dtype=parts[-1].dtype)
         end = 0
