@@ -301,7 +301,7 @@ def test_detect_obstacles_gives_numpy_s_boxes_and_mean_ttcs_bit_for_bit():
         flow["x"][rng.random(n) < 0.01] = np.nan
         ttc = rng.exponential(2.0, n)
         ttc[rng.random(n) < 0.3] = np.nan
-        labels = rng.integers(-1, int(rng.integers(1, 30)), n) * (3 if trial % 2 else 1)
+        labels = rng.integers(-1, int(rng.integers(1, 30)), n) * (1, 3, 10**9)[trial % 3]  # 10**9: sparse labels
         want = []
         for label in np.unique(labels[labels >= 0]):
             member = labels == label

@@ -132,15 +132,7 @@ def _clusters_kernel(x, y, ttc_s, labels, label_out, box_out, mean_ttc_out, size
     """Per label >= 0, ascending: the label, its members' box (x min, x max, y min, y max; NaN if one is NaN), the
     mean of their finite TTCs (NaN if none; summed in member order as numpy's add.reduceat does) and their count.
     Returns the number of labels."""
-    members = np.flatnonzero(labels >= 0)
-    order = members[np.argsort(labels[members])]
-    start = 0
-    while start < order.shape[0]:  # each label's members in index order: a stable sort (numba's merge sort is slow)
-        end = start + 1
-        while end < order.shape[0] and labels[order[end]] == labels[order[start]]:
-            end += 1
-        order[start:end] = np.sort(order[start:end])
-        start = end
+    order = _members_by_label(labels)
     ttc = np.empty(order.shape[0])
     for m in range(order.shape[0]):
         ttc[m] = ttc_s[order[m]] if np.isfinite(ttc_s[order[m]]) else 0.0
@@ -167,6 +159,29 @@ def _clusters_kernel(x, y, ttc_s, labels, label_out, box_out, mean_ttc_out, size
         n += 1
         start = end
     return n
+
+
+@njit
+def _members_by_label(labels):
+    """The indices of labels >= 0, sorted by label, each label's in index order (a stable sort): counting sort when
+    the labels are about as many as the members (DBSCAN's 0..K-1; numba's argsort is slow on many ties), else merge
+    sort."""
+    members = np.flatnonzero(labels >= 0)
+    if members.shape[0] == 0:
+        return members
+    top = labels[members].max()
+    if top > 4 * members.shape[0] + 64:
+        return members[np.argsort(labels[members], kind="mergesort")]
+    start = np.zeros(top + 2, dtype=np.int64)
+    for i in members:
+        start[labels[i] + 1] += 1
+    for label in range(top + 1):
+        start[label + 1] += start[label]
+    order = np.empty(members.shape[0], dtype=np.int64)
+    for i in members:
+        order[start[labels[i]]] = i
+        start[labels[i]] += 1
+    return order
 
 
 @njit
