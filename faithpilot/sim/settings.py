@@ -42,9 +42,10 @@ class EventSimSettings(Section):
     timestamp_jitter_us: float = Field(100.0, ge=0.0, le=10_000.0)
     #: Std of each pixel's memorised level at the start about the first frame's, in thresholds C (Gaussian, kept
     #: between the pixel's two thresholds). 0 = every pixel settled exactly on the frame, so neighbours fire an
-    #: edge's events in step; a running sensor's pixels differ by their histories (threshold mismatch). 0.38: fitted
-    #: on the real roll recording's flow yield (8.5 % of events; 0 gives 24 %, a uniform spread 2 %).
-    initial_level_spread: float = Field(0.38, ge=0.0, le=10.0)
+    #: edge's events in step; a running sensor's pixels differ by their histories (threshold mismatch). 0.45: fitted
+    #: on the real roll recording's flow yield under the flight's plane fit (3 outlier refits: 14.8 % of events,
+    #: simulated 14.7 %; 0.38 had fitted it with 1 refit, 8.5 %; a spread of 0 gives 24 % there, a uniform one 2 %).
+    initial_level_spread: float = Field(0.45, ge=0.0, le=10.0)
     #: Largest log-intensity change allowed between two renders before the step is refined (99.9th percentile
     #: over the pixels). 1.0 = 5 C keeps an anti-aliased hard edge of log contrast 2 under ~1/2 px of motion per
     #: render; 0.5 halves the timestamp error and doubles the renders (`python -m faithpilot.sim.event_sim --bench`);
