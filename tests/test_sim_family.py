@@ -165,16 +165,35 @@ def test_the_protocol_flies_its_seeds(monkeypatch, tmp_path, capsys):
 
     flown = []
 
-    def fake_campaign(config, trials, jobs, seed, low_texture, family=""):
-        flown.append((seed, family))
-        return [_outcome("collision", True, 0.5, "dark-on-light", 1.0)] * trials
+    def fake_campaign(config, trials, jobs, seeds, low_texture, family=""):
+        flown.append((seeds, family))
+        return [_outcome("collision", True, 0.5, "dark-on-light", 1.0)] * (trials * len(seeds))
 
     monkeypatch.setattr(campaign, "run_campaign", fake_campaign)
     assert run_campaign_cli(SimConfig(), 2, 1, 7, False, tmp_path, "low-texture", "held-out") == 0
-    assert flown == [(100, "low-texture"), (101, "low-texture")]
+    assert flown == [((100, 101), "low-texture")]
     out = capsys.readouterr().out
     assert "low-texture family, seeds 100, 101, decision latency" in out and "held-out goal" in out
     assert (tmp_path / "campaign_low_texture_family_seed100_101_n2.csv").is_file()
+
+
+@pytest.mark.slow
+def test_one_pool_flies_every_seed_and_keeps_their_order():
+    """Two seeds' trials in one pool of two workers (longest planned flights first) give the outcomes of one worker
+    flying them in turn, in (seed, index) order."""
+    from dataclasses import replace
+
+    from faithpilot.sim.campaign import run_campaign
+    from faithpilot.sim.settings import SimConfig
+
+    config = SimConfig()
+    config = config.model_copy(update={"sim": config.sim.model_copy(update={
+        "scenario": config.sim.scenario.model_copy(update={"max_duration_s": 0.6})})})  # short flights
+    pooled = run_campaign(config, 2, jobs=2, seeds=(100, 101), family="low-texture", progress=False)
+    in_turn = run_campaign(config, 2, jobs=1, seeds=(100, 101), family="low-texture", progress=False)
+    assert [(o.seed, o.index) for o in pooled] == [(100, 0), (100, 1), (101, 0), (101, 1)]
+    # repr: NaN fields (no avoidance) compare equal as text
+    assert [repr(replace(o, wall_s=0.0)) for o in pooled] == [repr(replace(o, wall_s=0.0)) for o in in_turn]
 
 
 @pytest.mark.parametrize("argv, message", [

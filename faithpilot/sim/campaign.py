@@ -17,7 +17,7 @@ from __future__ import annotations
 import csv
 import math
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -80,14 +80,18 @@ class TrialOutcome:
         return abs(self.lateral_offset_m) - 0.5 * self.pole_diameter_m
 
 
-def run_trial(config: SimConfig, seed: int, index: int, low_texture: bool, family: str = "") -> TrialOutcome:
+def trial_scenario(config: SimConfig, seed: int, index: int, low_texture: bool, family: str = ""):
+    """The scenario of trial `index` of a campaign seeded `seed`: drawn from `family`, or on a shipped scene."""
     from faithpilot.sim.family import family_scenario
     from faithpilot.sim.scenario import random_scenario
 
     if family:
-        scenario = family_scenario(config.sim.scenario, family, seed, index)
-    else:
-        scenario = random_scenario(config.sim.scenario, seed, index, low_texture)
+        return family_scenario(config.sim.scenario, family, seed, index)
+    return random_scenario(config.sim.scenario, seed, index, low_texture)
+
+
+def run_trial(config: SimConfig, seed: int, index: int, low_texture: bool, family: str = "") -> TrialOutcome:
+    scenario = trial_scenario(config, seed, index, low_texture, family)
     result = fly_virtual(scenario, config)
     avoid = [tr for tr in result.transitions if tr["target"] == "AVOID"]
     pole = scenario.poles[0]
@@ -134,33 +138,45 @@ def _run_trial_packed(packed: tuple) -> TrialOutcome:
     return run_trial(SimConfig.model_validate(config_dict), seed, index, low_texture, family)
 
 
+def _planned_flight_s(config: SimConfig, seed: int, index: int, low_texture: bool, family: str) -> float:
+    """How long trial `index` flies if nothing turns it: its course's length over its cruise speed, s."""
+    scenario = trial_scenario(config, seed, index, low_texture, family)
+    return min(scenario.end_along_m / scenario.cruise_speed_mps, scenario.max_duration_s)
+
+
 def run_campaign(
-    config: SimConfig, trials: int, jobs: int = 1, seed: int = 1, low_texture: bool = False, progress: bool = True,
-    family: str = "",
+    config: SimConfig, trials: int, jobs: int = 1, seeds: tuple[int, ...] = (1,), low_texture: bool = False,
+    progress: bool = True, family: str = "",
 ) -> list[TrialOutcome]:
-    """`trials` trials of one seed: on the shipped scene (the low-texture one with low_texture), or on scenes of
-    `family` drawn per trial."""
+    """`trials` trials on each of `seeds`, in (seed, index) order: on the shipped scene (the low-texture one with
+    low_texture), or on scenes of `family` drawn per trial. With several jobs one pool flies every seed's trials,
+    the longest planned flights first, so that no worker starts twice and the last flights to finish are short
+    ones."""
     if trials < 1:
         raise ValueError(f"trials = {trials}: need at least one")
     if jobs < 1:
         raise ValueError(f"jobs = {jobs}: need at least one worker")
+    if not seeds:
+        raise ValueError("seeds: need at least one")
     from tqdm import tqdm
 
     config_dict = config.model_dump(mode="json")
-    work = [(config_dict, seed, i, low_texture, family) for i in range(trials)]
+    work = [(config_dict, seed, i, low_texture, family) for seed in seeds for i in range(trials)]
     desc = f"{family} family trials" if family else "low-texture trials" if low_texture else "trials"
-    bar = tqdm(total=trials, desc=desc, disable=not progress, unit="flight")
-    outcomes: list[TrialOutcome] = []
+    bar = tqdm(total=len(work), desc=desc, disable=not progress, unit="flight")
+    outcomes: list[TrialOutcome | None] = [None] * len(work)
     try:
         if jobs == 1:
-            for item in work:
-                outcomes.append(_run_trial_packed(item))
+            for k, item in enumerate(work):
+                outcomes[k] = _run_trial_packed(item)
                 bar.update()
         else:
+            longest_first = sorted(range(len(work)), key=lambda k: -_planned_flight_s(config, *work[k][1:]))
             # spawn: the parent holds tqdm's monitor thread, and forking a threaded process is unsafe.
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                for outcome in pool.map(_run_trial_packed, work):
-                    outcomes.append(outcome)
+                futures = {pool.submit(_run_trial_packed, work[k]): k for k in longest_first}
+                for future in as_completed(futures):
+                    outcomes[futures[future]] = future.result()
                     bar.update()
     finally:
         bar.close()
@@ -294,7 +310,7 @@ def run_campaign_cli(
     """A campaign of `trials` per seed: on `seed`, or on the protocol's seeds ("tune": TUNING_SEEDS, "held-out":
     HELD_OUT_SEEDS), reported over all of them with the breakdowns."""
     seeds = {"": (seed,), "tune": TUNING_SEEDS, "held-out": HELD_OUT_SEEDS}[protocol]
-    outcomes = [o for s in seeds for o in run_campaign(config, trials, jobs, s, low_texture, family=family)]
+    outcomes = run_campaign(config, trials, jobs, seeds, low_texture, family=family)
     threshold_s = config.pipeline.decision.ttc_threshold_s
     label = f"{family} family" if family else "low-texture pole" if low_texture else "textured pole"
     seed_text = f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
