@@ -80,7 +80,20 @@ def test_rendered_delegates_with_its_options(monkeypatch):
     import faithpilot.bench
 
     monkeypatch.setattr(faithpilot.bench, "foe_rendered", fake, raising=False)
-    args = _args("--rendered", "--trajectories", "3", "--jobs", "2", "--plot", "p.png", "--scenes", "arena", "--seed", "9")
+    args = _args("--rendered", "--trajectories", "3", "--jobs", "2", "--plot", "p.png", "--scenes", "arena", "--seed", "9",
+                 "--pixels", "both")
     assert bench_foe.run(args) == 0
     got = seen["args"]
-    assert (got.trajectories, got.jobs, got.plot, got.scenes, got.seed, got.csv) == (3, 2, "p.png", ["arena"], 9, None)
+    assert (got.trajectories, got.jobs, got.plot, got.scenes, got.seed, got.csv, got.pixels) == (
+        3, 2, "p.png", ["arena"], 9, None, "both")
+
+
+def test_rendered_flies_both_pixel_models_on_the_same_courses():
+    from faithpilot.bench.foe_rendered import fly, plan_runs
+
+    new, clean = plan_runs(["arena_one_pole"], 1, 0, "both")
+    assert (new.clean, clean.clean) == (False, True)
+    assert (new.course_deg, new.seed, new.sway) == (clean.course_deg, clean.seed, clean.sway)
+    vectors = {run.clean: np.mean([r["vectors"] for r in fly(run) if r["method"] == "faith"]) for run in (new, clean)}
+    # the ideal pixel's sharp, settled edges give the plane fit about twice the real sensor's vectors
+    assert vectors[True] > 1.5 * vectors[False] > 0

@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", type=int, default=8, help="--rendered: trajectories per scene (default 8)")
     parser.add_argument("--jobs", type=int, default=1, help="--rendered: worker processes (default 1)")
     parser.add_argument("--plot", metavar="PATH", default=None, help="--rendered: write a PNG plot here")
+    parser.add_argument("--pixels", choices=("new", "clean", "both"), default="new",
+                        help="--rendered: the simulator's default, calibrated pixels (new), the ideal pixel "
+                             "(EventSimSettings.clean_pixels()), or both side by side")
 
 
 @dataclass

@@ -40,12 +40,20 @@ class Run:
     course_deg: float
     sway: bool
     seed: int
+    #: The ideal pixel (EventSimSettings.clean_pixels()) instead of the simulator's default, calibrated one.
+    clean: bool = False
 
 
-def plan_runs(scenes, n_per_scene: int, seed: int) -> list[Run]:
+#: --pixels: which pixel models fly, and the tables' names for them.
+PIXELS = {"new": (False,), "clean": (True,), "both": (False, True)}
+PIXEL_NAMES = {False: "new pixels", True: "clean pixel"}
+
+
+def plan_runs(scenes, n_per_scene: int, seed: int, pixels: str = "new") -> list[Run]:
+    """n_per_scene flights per scene and pixel model; the same courses and seeds for both pixel models."""
     courses = np.linspace(-30.0, 30.0, n_per_scene) if n_per_scene > 1 else np.array([0.0])
-    return [Run(s, i, float(c), bool(i % 2), seed * 1000 + k * 100 + i)
-            for k, s in enumerate(scenes) for i, c in enumerate(courses)]
+    return [Run(s, i, float(c), bool(i % 2), seed * 1000 + k * 100 + i, clean)
+            for clean in PIXELS[pixels] for k, s in enumerate(scenes) for i, c in enumerate(courses)]
 
 
 def _trajectory(run: Run, scene):
@@ -77,7 +85,7 @@ def fly(run: Run) -> list[dict]:
     camera = CameraModel.from_settings(cfg.camera)
     scene = load_scene(run.scene)
     traj = _trajectory(run, scene)
-    sim = EventCameraSim(scene, camera, cfg.sim.events, run.seed)
+    sim = EventCameraSim(scene, camera, cfg.sim.events.clean_pixels() if run.clean else cfg.sim.events, run.seed)
     imu = simulate_imu(traj, 0, FLIGHT_US + BATCH_US, cfg.sim.imu, run.seed)
     noise = NoiseState.create(camera.width_px, camera.height_px)
     flow_state = FlowState.create(camera.width_px, camera.height_px)
@@ -99,7 +107,8 @@ def fly(run: Run) -> list[dict]:
             result = estimate_vectors(vec, settings[method], run.seed + t0, camera.width_px, camera.height_px)
             elapsed_s = time.perf_counter() - start
             records.append({
-                "scene": run.scene, "run": run.index, "course_deg": run.course_deg, "sway": run.sway,
+                "scene": run.scene, "pixels": PIXEL_NAMES[run.clean], "run": run.index, "course_deg": run.course_deg,
+                "sway": run.sway,
                 "t_us": t0 + BATCH_US // 2, "method": method, "events": int(events.size), "vectors": result.n_vectors,
                 "true_x_px": float(fx[0]), "true_y_px": float(fy[0]), "est_x_px": result.x_px, "est_y_px": result.y_px,
                 "error_deg": float(course_error_deg(result.x_px, result.y_px, fx[0], fy[0], camera)),
@@ -195,7 +204,8 @@ def run_rendered(args) -> int:
         return 2
     n = max(1, int(getattr(args, "trajectories", 8)))
     jobs = max(1, int(getattr(args, "jobs", 1)))
-    runs = plan_runs(scenes, n, int(getattr(args, "seed", 0)))
+    pixels = getattr(args, "pixels", "new")
+    runs = plan_runs(scenes, n, int(getattr(args, "seed", 0)), pixels)
     from tqdm import tqdm
 
     started = time.perf_counter()
@@ -215,10 +225,13 @@ def run_rendered(args) -> int:
           f"batches, seed {getattr(args, 'seed', 0)}; {wall_s:.0f} s wall with {jobs} job(s)")
     main = [s for s in scenes if s not in LOW_TEXTURE_SCENES]
     low = [s for s in scenes if s in LOW_TEXTURE_SCENES]
-    if main:
-        _print_table(records, main, "\nTextured scenes")
-    if low:
-        _print_table(records, low, "\nLow-texture scene (the paper's hard case)")
+    for clean in PIXELS[pixels]:
+        name = PIXEL_NAMES[clean]
+        of_pixels = [r for r in records if r["pixels"] == name]
+        if main:
+            _print_table(of_pixels, main, f"\nTextured scenes, {name}")
+        if low:
+            _print_table(of_pixels, low, f"\nLow-texture scene (the paper's hard case), {name}")
     print("paper (Table I, simulated): FAITH 4.84° ± 2.53°, NESW 9.97°, vector intersections 17.39°, "
           "half-planes 5.66°; MATLAB FAITH 10 ms per 1000 vectors")
     if getattr(args, "csv", None):
@@ -229,6 +242,6 @@ def run_rendered(args) -> int:
             writer.writerows(records)
         print(f"per-batch rows -> {args.csv}")
     if getattr(args, "plot", None):
-        _plot(records, scenes, Path(args.plot))
+        _plot([r for r in records if r["pixels"] == PIXEL_NAMES[PIXELS[pixels][0]]], scenes, Path(args.plot))
         print(f"plot -> {args.plot}")
     return 0
