@@ -1,6 +1,7 @@
 from pathlib import Path
 
 import pytest
+import structlog
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -19,6 +20,15 @@ def shared_data() -> Path:
         pytest.skip(f"{SHARED_DATA} is absent: the real recordings' licence is not stated, so they are read from "
                     "../shared beside the checkout only")
     return SHARED_DATA
+
+
+@pytest.fixture(autouse=True)
+def _structlog_config_restored():
+    """Each test starts from the logging configuration the one before it found: a CLI entry point under test (a
+    bench raising the level to warnings) must not hide a later test's info events from structlog's capture_logs."""
+    saved = structlog.get_config()
+    yield
+    structlog.configure(**saved)
 
 
 def pytest_collection_modifyitems(items):
