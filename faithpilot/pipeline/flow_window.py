@@ -14,6 +14,8 @@ from collections import deque
 
 import numpy as np
 
+from faithpilot.types import concat_records
+
 
 class FlowWindow:
     """Recent derotated flow batches; `push` returns the flow of the window ending at the newest vector."""
@@ -38,9 +40,4 @@ class FlowWindow:
         # Whole batches copied as they are; only the oldest ones, which reach back past start_us, masked.
         parts = [batch if oldest_us > start_us else batch.take(np.flatnonzero(batch["t_us"] > start_us))
                  for batch, oldest_us, _ in self._batches]
-        joined = np.empty(sum(part.size for part in parts), dtype=parts[-1].dtype)
-        end = 0
-        for part in parts:
-            joined[end:end + part.size] = part
-            end += part.size
-        return joined
+        return concat_records(parts, parts[-1].dtype)
