@@ -165,7 +165,7 @@ def _dbscan_comparison(result, config, camera) -> None:
               f"{'yes' if same else 'NO'}")
 
 
-def _approach_slices(args, config, camera) -> tuple[list, str]:
+def _approach_slices(args, camera) -> tuple[list, str]:
     """Batches of the analytic approach sized to about args.events events each, and the source's description."""
     batch_us = round((args.batch_ms or 10.0) * 1000)
     # A faster, closer scene than the test's, so that one batch carries up to ~args.events events. Each pixel's event
@@ -222,11 +222,12 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, OSError, ConfigError) as exc:
             print(f"faithpilot bench batch: {exc}", file=sys.stderr)
             return 2
+        camera = CameraModel.from_settings(config.camera)  # the recording's
         target_ms = TARGET_REAL_MS
     else:
-        slices, source = _approach_slices(args, config, CameraModel.from_settings(config.camera))
+        camera = CameraModel.from_settings(config.camera)
+        slices, source = _approach_slices(args, camera)
         target_ms = TARGET_TOTAL_MS
-    camera = CameraModel.from_settings(config.camera)
 
     # The configured DBSCAN backend, then the other one on the same events, for the figures side by side.
     backend = config.pipeline.clustering.backend
