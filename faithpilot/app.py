@@ -327,6 +327,8 @@ class FlightProcess:
         self._released = False
         #: The devices whose loss ended the flight (DeviceLost), for the last line of `faithpilot run`.
         self.lost_devices: list[DeviceMissing] = []
+        #: Whether the loop thread ran SCHED_FIFO (control.realtime_priority set and not refused).
+        self.realtime = False
 
     # ----- device callbacks (on the loop thread) ----------------------------------------------------------------
     def _on_camera(self, events: np.ndarray, imu: np.ndarray) -> None:
@@ -541,6 +543,7 @@ class FlightProcess:
         try:
             # First: every thread and the worker started below are started by this thread, and run SCHED_OTHER.
             previous_policy = enter_realtime(self.config.control.realtime_priority)
+            self.realtime = previous_policy is not None
             if self.config.pipeline.runner == "process":
                 self.worker = PipelineWorker(self.config, self.pipeline, slots=BATCH_QUEUE_SIZE)
                 await self._worker_ready(stop)

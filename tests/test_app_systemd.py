@@ -19,11 +19,12 @@ def unit():
     return parser
 
 
-def service_directives() -> dict[str, list[str]]:
-    """[Service] key -> every value in order (DeviceAllow= and SystemCallFilter= repeat; configparser keeps one)."""
+def service_directives(text: str | None = None) -> dict[str, list[str]]:
+    """[Service] key -> every value in order (DeviceAllow= and SystemCallFilter= repeat; configparser keeps one), of
+    the shipped unit or of the unit `text`."""
     out: dict[str, list[str]] = {}
     section = None
-    for line in (SYSTEMD / "faithpilot.service").read_text().splitlines():
+    for line in (text or (SYSTEMD / "faithpilot.service").read_text()).splitlines():
         line = line.strip()
         if line.startswith("["):
             section = line
@@ -108,11 +109,39 @@ def test_udev_rule_matches_only_the_dvs240_and_only_tty_devices():
     assert len(ttys) == 3 and all(line.startswith('SUBSYSTEM=="tty", ') for line in ttys)
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
-def test_systemd_analyze_accepts_the_unit(tmp_path):
-    text = (SYSTEMD / "faithpilot.service").read_text()
+def _verify_complaints(text: str, tmp_path) -> list[str]:
+    """What `systemd-analyze verify` says about the unit `text` (run with this interpreter)."""
     copy = tmp_path / "faithpilot.service"
     copy.write_text(text.replace("/opt/faithpilot/venv/bin/faithpilot ", f"{sys.executable} -m faithpilot "))
     result = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True)
-    complaints = [line for line in (result.stdout + result.stderr).splitlines() if str(copy) in line or "faithpilot.service:" in line]
+    return [line for line in (result.stdout + result.stderr).splitlines() if str(copy) in line or "faithpilot.service:" in line]
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_accepts_the_unit(tmp_path):
+    complaints = _verify_complaints((SYSTEMD / "faithpilot.service").read_text(), tmp_path)
+    assert not complaints, "\n".join(complaints)
+
+
+def _realtime_enabled_unit() -> str:
+    """The unit with the real-time control loop let through as its comment says: RestrictRealtime=yes deleted,
+    LimitRTPRIO= and the later SystemCallFilter= line uncommented."""
+    text = (SYSTEMD / "faithpilot.service").read_text()
+    assert "\nRestrictRealtime=yes\n" in text and "\n#LimitRTPRIO=10\n" in text
+    assert "\n#SystemCallFilter=sched_setscheduler\n" in text
+    return (text.replace("\nRestrictRealtime=yes\n", "\n").replace("\n#LimitRTPRIO=10\n", "\nLimitRTPRIO=10\n")
+            .replace("\n#SystemCallFilter=sched_setscheduler\n", "\nSystemCallFilter=sched_setscheduler\n"))
+
+
+def test_the_real_time_loop_lines_re_allow_sched_setscheduler_after_the_deny_list():
+    d = service_directives(_realtime_enabled_unit())
+    # Allow list first (the default action: deny), then the deny list, then the call added back: the order matters.
+    assert d["SystemCallFilter"] == ["@system-service", "~@privileged @resources", "sched_setscheduler"]
+    assert "RestrictRealtime" not in d and "CPUSchedulingPolicy" not in d  # the loop thread asks for it, not systemd
+    assert int(d["LimitRTPRIO"][0]) >= 10  # the priority the comment tells to set in control.realtime_priority
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_accepts_the_unit_with_the_real_time_loop(tmp_path):
+    complaints = _verify_complaints(_realtime_enabled_unit(), tmp_path)
     assert not complaints, "\n".join(complaints)

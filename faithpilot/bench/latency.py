@@ -5,13 +5,16 @@ frame that carries the decision of that batch at the latest), p50/p99, under a ~
 decisions that changed the mode (CRUISE -> AVOID), from the decision to the first frame that rolls; and the control
 tick lateness (actual minus scheduled tick time). The stream repeats a pole approach every `--pass-s` so the flight
 avoids several times. Two flights in one run: the frame of a mode change at the next tick (before issue 15 item 3)
-and at once (`FlightCore.act_on_decision`, now).
+and at once (`FlightCore.act_on_decision`, now). `--realtime PRIO` sets control.realtime_priority for the run; the
+header says how the flight process is scheduled, and each flight's line how its loop and the twins' threads ran
+(the twins' scheduling: faithpilot.bench.soak).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 
 import numpy as np
 
@@ -57,6 +60,9 @@ def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, s
 
 #: The drop counters of a batch the pipeline never ran: the thread runner's queue, the process runner's ring.
 DROPPED_BATCHES = ("pipeline_batches", "pipeline_ring.overwritten")
+#: --twin-priority's default: the twins' threads above the flight's loop (a real device is never late for the
+#: companion's sake).
+TWIN_PRIORITY = 20
 
 
 def dropped_batches(before: dict) -> int:
@@ -76,28 +82,65 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pass-s", type=float, default=3.5,
                         help="the pole approach restarts this often, s (each pass decides one avoidance)")
     parser.add_argument("--config", default=None, help="config file (e.g. with pipeline.batch_ms = 10); default: built-in")
-    add_runner_argument(parser)
+    add_runner_arguments(parser)
 
 
-def add_runner_argument(parser: argparse.ArgumentParser) -> None:
+def _priority(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"{value}: a SCHED_FIFO priority is 1..99 (0 = off)")
+    return value
+
+
+def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runner", choices=("thread", "process"), default=None,
                         help="pipeline.runner for this run (default: the config's)")
+    parser.add_argument("--realtime", default=None, metavar="PRIO", type=_priority,
+                        help="control.realtime_priority for this run: the loop thread SCHED_FIFO at PRIO, 0 = off "
+                        "(default: the config's)")
+    parser.add_argument("--twin-priority", type=_priority, default=TWIN_PRIORITY, metavar="PRIO",
+                        help="the simulated devices' own threads (event feeder, TFMini twin) SCHED_FIFO at PRIO, "
+                        f"standing in for hardware the companion's load cannot delay; 0 = normal threads (default "
+                        f"{TWIN_PRIORITY}; refused, they run normal and a warning says so)")
 
 
-def with_runner(config: FaithpilotConfig, runner: str | None) -> FaithpilotConfig:
-    """The config with pipeline.runner set to `runner` (unchanged for None)."""
-    if runner is None:
-        return config
-    return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": runner})})
+def with_runner(config: FaithpilotConfig, runner: str | None, realtime: int | None = None) -> FaithpilotConfig:
+    """The config with pipeline.runner set to `runner` and control.realtime_priority to `realtime` (each unchanged
+    for None)."""
+    if runner is not None:
+        config = config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": runner})})
+    if realtime is not None:
+        config = config.model_copy(update={"control": config.control.model_copy(
+            update={"realtime_priority": realtime})})
+    return config
 
 
-def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: float, frame_at_decision: bool) -> dict:
-    """One flight on the twins; its figures (lists of µs) by measure, and a summary line."""
+def realtime_summary(process) -> str:
+    """What the flight's loop thread actually ran at (control.realtime_priority may have been refused)."""
+    if process.realtime:
+        return f"the loop thread ran SCHED_FIFO {process.config.control.realtime_priority}"
+    refused = " (SCHED_FIFO refused)" if process.config.control.realtime_priority else ""
+    return f"the loop thread ran at the normal policy{refused}"
+
+
+def policy_line(config: FaithpilotConfig) -> str:
+    """How the flight process is scheduled, for a benchmark's header."""
+    priority = config.control.realtime_priority
+    loop = (f"SCHED_FIFO {priority} with reset-on-fork (its pipeline thread or worker, USB reader thread and "
+            "to_thread workers SCHED_OTHER)" if priority else "the normal policy (SCHED_OTHER)")
+    return (f"scheduling: the flight's loop thread (control, RC writer, serial I/O and the iNav twin) at {loop}; "
+            f"nice {os.getpriority(os.PRIO_PROCESS, 0)}")
+
+
+def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: float, frame_at_decision: bool,
+            twin_priority: int = 0) -> dict:
+    """One flight on the twins (their threads SCHED_FIFO at `twin_priority`, 0 = normal); its figures (lists of µs)
+    by measure, and a summary line."""
     async def main():
         rig = TwinRig(config, events, imu)
         try:
             code, process = await fly_rig(rig, total_s, stats=FlightStats(keep_all=True),
-                                          frame_at_decision=frame_at_decision)
+                                          frame_at_decision=frame_at_decision, twin_priority=twin_priority)
         finally:
             rig.close()
         return code, process, rig
@@ -130,7 +173,8 @@ def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: flo
     summary = (f"exit {code}, mode at end {process.core.mode.value}, "
                f"{stats.totals['events'] / total_s / 1e6:.2f} M events/s delivered, "
                f"batches dropped {dropped_batches(drops_before)}, "
-               f"{len(latencies)} batches and {len(change_us)} mode changes measured")
+               f"{len(latencies)} batches and {len(change_us)} mode changes measured; {realtime_summary(process)}, "
+               f"{rig.twin_policy}")
     return {"summary": summary, "rows": {
         "last event -> decision (pipeline)": pipeline_us,
         "last event -> RC frame at sim iNav": latencies,
@@ -143,16 +187,17 @@ def run(args) -> int:
     from faithpilot.logs import configure_logging
 
     configure_logging("console", "warning")
-    config = with_runner(load_config(args.config), args.runner)
+    config = with_runner(load_config(args.config), args.runner, args.realtime)
     period_us = 1e6 / config.control.rate_hz
     total_s = args.warmup_s + args.seconds
     print(f"generating and encoding {total_s:g} s of a {args.rate / 1e6:.2f} M events/s stream; pipeline.runner "
           f"{config.pipeline.runner} ...", flush=True)
+    print(policy_line(config), flush=True)
     print(reference_line(), flush=True)
     events, imu = dense_stream(config, args.rate, total_s + 0.5, pass_s=args.pass_s)
     flights = {}
     for name, at_decision in (("at the tick (before)", False), ("at once (now)", True)):
-        flights[name] = measure(config, events, imu, total_s, args.warmup_s, at_decision)
+        flights[name] = measure(config, events, imu, total_s, args.warmup_s, at_decision, args.twin_priority)
         print(f"flight, a mode change's frame {name}: {flights[name]['summary']}", flush=True)
     header = "".join(f"{name:>30}" for name in flights)
     print(f"\n{'':<38}{header}\n{'measure':<38}" + f"{'p50 / p99 / max ms':>30}" * len(flights))

@@ -5,7 +5,15 @@ The camera plays `bench latency`'s stream (a pole approach every `--pass-s` plus
 events/s) over and over, each pass later on the device clock (FakeDvs240Backend.from_arrays with loop_us), so the
 flight avoids again and again; `--load L` starts L processes that spin on a core each; `--pin-core N` pins the
 flight process (and so its pipeline, thread or worker process) and the busy processes to core N, the estimate for a
-companion computer's single slow core. The flight process is not reniced.
+companion computer's single slow core. The flight process is not reniced; `--realtime PRIO` sets
+control.realtime_priority for the run (the loop thread SCHED_FIFO, everything it starts afterwards SCHED_OTHER).
+
+How the simulated devices are scheduled: the iNav twin is a task on the flight's own asyncio loop, so it shares the
+loop thread's policy and its delays (an RC frame gap it sees includes its own wake-up); the camera plays its stream
+in the flight's USB reader thread (FakeDvs240Backend.from_arrays encodes there); the event feeder and the TFMini
+twin are threads of this bench process. Real devices are separate hardware that the companion computer's load cannot
+delay, so by default (`--twin-priority 20`, bench only) the feeder and TFMini threads run SCHED_FIFO 20, in both
+arms of a realtime A/B; refused (no privilege), they run normal, and the header line says so.
 
 Printed: control tick lateness p99/max, the gap between RC frames at the simulated iNav (p99/max; MSP iNav drops the
 override after 200 ms without frames), failsafe trips with their causes and the link's own stale-command releases,
@@ -27,7 +35,15 @@ import sys
 import numpy as np
 
 from faithpilot.app import FlightStats
-from faithpilot.bench.latency import add_runner_argument, dense_stream, dropped_batches, percentiles_ms, with_runner
+from faithpilot.bench.latency import (
+    add_runner_arguments,
+    dense_stream,
+    dropped_batches,
+    percentiles_ms,
+    policy_line,
+    realtime_summary,
+    with_runner,
+)
 from faithpilot.bench.reference import reference_line
 from faithpilot.config import FaithpilotConfig, load_config
 from faithpilot.control.state_machine import Mode
@@ -45,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--load", type=int, default=2, help="busy processes beside the flight process (default 2)")
     parser.add_argument("--pin-core", type=int, default=None, metavar="N",
                         help="pin the flight process and the busy processes to core N")
-    add_runner_argument(parser)
+    add_runner_arguments(parser)
     parser.add_argument("--rate", type=float, default=3e5,
                         help="event rate of the stream, events/s (default 3e5: three times the real DAVIS240C roll "
                         "recording's; at 1e6 the simulated camera's encoding alone, in the flight process, falls "
@@ -64,9 +80,10 @@ def busy_processes(n: int, core: int | None) -> list[subprocess.Popen]:
     return procs
 
 
-def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: float):
-    """One flight of `seconds` on the twins with the camera looping (events, imu) every loop_us; returns
-    (exit code, process, RC frame arrival times at the simulated iNav in s)."""
+def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: float, twin_priority: int = 0):
+    """One flight of `seconds` on the twins (their threads SCHED_FIFO at `twin_priority`, 0 = normal) with the camera
+    looping (events, imu) every loop_us; returns (exit code, process, RC frame arrival times at the simulated iNav in
+    s, how the twins' threads ran)."""
     from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
     from faithpilot.sim.twin_rig import TwinRig, fly_rig
     from faithpilot.types import empty_events, empty_imu
@@ -87,15 +104,16 @@ def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: fl
         rig = TwinRig(config, empty_events(), empty_imu(), camera=camera)
         drainer = asyncio.create_task(drain(rig))
         try:
-            code, process = await fly_rig(rig, seconds, stats=FlightStats(keep_all=True))
+            code, process = await fly_rig(rig, seconds, stats=FlightStats(keep_all=True),
+                                          twin_priority=twin_priority)
         finally:
             drainer.cancel()
             rig.close()
         arrivals.extend(t for t, _ in rig.rc_commands())
-        return code, process
+        return code, process, rig.twin_policy
 
-    code, process = asyncio.run(main())
-    return code, process, np.array(arrivals)
+    code, process, twin_policy = asyncio.run(main())
+    return code, process, np.array(arrivals), twin_policy
 
 
 def _fmt(values_us) -> str:
@@ -144,7 +162,7 @@ def run(args) -> int:
     from faithpilot.logs import configure_logging
 
     configure_logging("console", "warning")
-    config = with_runner(load_config(args.config), args.runner)
+    config = with_runner(load_config(args.config), args.runner, args.realtime)
     if args.pin_core is not None:
         os.sched_setaffinity(0, {args.pin_core})  # before any thread or the worker starts: they inherit it
     seconds = args.warmup_s + args.minutes * 60
@@ -153,6 +171,7 @@ def run(args) -> int:
           f"{config.pipeline.runner}, {args.load} busy processes{pinned}, {args.rate / 1e6:.2f} M events/s "
           f"(a {args.pass_s:g} s pole approach, looped), batch_ms {config.pipeline.batch_ms:g}, "
           f"{os.cpu_count()} cores", flush=True)
+    print(policy_line(config), flush=True)
     print(reference_line("before the load") + f"; load average {os.getloadavg()[0]:.2f}", flush=True)
     events, imu = dense_stream(config, args.rate, args.pass_s)
     loop_us = int(args.pass_s * 1e6)
@@ -160,12 +179,13 @@ def run(args) -> int:
     try:
         print(reference_line("with the load") + f"; load average {os.getloadavg()[0]:.2f}", flush=True)
         drops_before = dict(DROPS)
-        code, process, arrivals = soak_flight(config, events, imu, loop_us, seconds)
+        code, process, arrivals, twin_policy = soak_flight(config, events, imu, loop_us, seconds, args.twin_priority)
         load_end = os.getloadavg()
     finally:
         for proc in load:
             proc.kill()
             proc.wait()
+    print(f"flight: {realtime_summary(process)}; the iNav twin on its loop; {twin_policy}")
     print(f"flight: exit {code}; load average at the end {load_end[0]:.2f} / {load_end[1]:.2f} / {load_end[2]:.2f} "
           "(1 / 5 / 15 min)")
     for line in report(process, arrivals, args.warmup_s, drops_before):

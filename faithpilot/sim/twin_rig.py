@@ -5,14 +5,22 @@ real-time closed loop.
 device clock passes them), the iNav twin speaking MSP or MAVLink on a pseudo-terminal with the real link, the TFMini
 twin on a pty with the real TfminiSource, and the pilot's CRSF receiver when faithpilot reads it. `fly_rig` runs the
 flight process on it.
+
+Where the twins run: the iNav and CRSF twins are tasks on the flight process's own asyncio loop (they share its
+thread, its scheduling policy and its delays); the event feeder and the TFMini twin are threads of this process; a
+camera played by FakeDvs240Backend.from_arrays encodes its stream in the flight's own USB reader thread. Real devices
+are separate hardware that the companion computer's load cannot delay: `fly_rig(twin_priority=P)` (benchmarks only)
+runs the feeder and TFMini threads SCHED_FIFO at P so that busy processes do not starve them either.
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 import threading
 
 import numpy as np
+import structlog
 
 from faithpilot import clock
 from faithpilot.app import FlightProcess, FlightStats
@@ -20,6 +28,8 @@ from faithpilot.config import FaithpilotConfig
 from faithpilot.drivers.channels import RcFrame
 from faithpilot.sdnotify import Notifier
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
+
+log = structlog.get_logger()
 
 MSP_SET_RAW_RC = 200
 
@@ -111,6 +121,8 @@ class TwinRig:
         self.feeder = EventFeeder(self.camera_backend, encode_chunks(self.camera_backend.encoder, events, imu))
         self.devices = build_devices(self.config, usb_backend=self.camera_backend)
         self.devices.pipeline = pipeline
+        #: How `fly_rig` scheduled the twins' threads (schedule_twins), once it has.
+        self.twin_policy: str | None = None
 
     def set_pilot(self, frame: RcFrame) -> None:
         """The pilot's transmitter: on iNav's own receiver (MSP), on faithpilot's CRSF receiver (MAVLink), or on
@@ -129,6 +141,26 @@ class TwinRig:
         return [(c.t_s, tuple(getattr(c.message, f"chan{i}_raw") for i in range(1, 9)))
                 for c in commands if c.name == "RC_CHANNELS_OVERRIDE"]
 
+    def twin_threads(self) -> list[threading.Thread]:
+        """The twins' own threads now running (the iNav and CRSF twins have none: they run on the loop)."""
+        return [t for t in (self.feeder, self.tfmini._thread) if t is not None and t.is_alive()]
+
+    def schedule_twins(self, priority: int) -> str:
+        """Benchmarks only: the twins' threads SCHED_FIFO at `priority` (0: left as they are); what they run at."""
+        if not priority:
+            return "twin threads at the normal policy"
+        names = []
+        for thread in self.twin_threads():
+            try:
+                os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:  # it has just ended (the feeder of an empty stream)
+                continue
+            except OSError as exc:
+                log.warning("twin_realtime_refused", priority=priority, error=repr(exc))
+                return f"twin threads at the normal policy (SCHED_FIFO {priority} refused: {exc.strerror})"
+            names.append(thread.name)
+        return f"twin threads ({', '.join(names) or 'none running'}) SCHED_FIFO {priority}"
+
     def close(self) -> None:
         self.feeder.stop()
         self.tfmini.stop()
@@ -142,14 +174,16 @@ def _u16_le(payload: bytes) -> tuple[int, ...]:
 
 
 async def fly_rig(rig: TwinRig, seconds: float, during=None, stats: FlightStats | None = None, dry_run: bool = False,
-                  end_with_during: bool = False, frame_at_decision: bool = True):
+                  end_with_during: bool = False, frame_at_decision: bool = True, twin_priority: int = 0):
     """Run the flight process on the rig for `seconds`; `during(process)` runs alongside (and, `end_with_during`, the
-    flight stops when it returns). `frame_at_decision`: see FlightProcess. Returns (code, process)."""
+    flight stops when it returns). `frame_at_decision`: see FlightProcess. `twin_priority`: see the module docstring
+    (what the twins got is in `rig.twin_policy`). Returns (code, process)."""
     process = FlightProcess(rig.config, rig.devices, dry_run=dry_run, notifier=Notifier({}), stats=stats,
                             frame_at_decision=frame_at_decision)
     stop = asyncio.Event()
     clock.call_later(asyncio.get_running_loop(), seconds, stop.set)
     rig.feeder.start()
+    rig.twin_policy = rig.schedule_twins(twin_priority)
     task = asyncio.create_task(process.run(stop))
     if during is not None:
         try:
