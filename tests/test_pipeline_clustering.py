@@ -362,10 +362,14 @@ def test_bench_batch_prints_both_backends_and_their_dbscan_times(capsys):
     from faithpilot.bench import batch as bench_batch
 
     args = argparse.Namespace(config=None, events=8_000, batch_ms=10.0, warmup=3, batches=2, seed=0, real=None,
-                              calib=None)
+                              calib=None, repeats=2)
     assert bench_batch.run(args) == 0
     out = capsys.readouterr().out
     assert "DBSCAN grid (configured)" in out and "DBSCAN sklearn" in out
+    assert "4 timed batches (2 x 2 after 3 warm-up each)" in out
+    # the baseline without the fit's load shedding (300 000 fits/s: 3 000 in a 10 ms batch), and both targets
+    assert "without the fit's load shedding (flow.max_fits_per_s = 0; configured 300000/s at batch_ms 10)" in out
+    assert "target: total <= 5 ms per batch (wall, median" in out and "target: total <= 8 ms per batch (wall, p99)" in out
     rows = [line.split() for line in out.splitlines() if line.split()[-1:] in (["yes"], ["NO"])]
     assert [int(r[0]) for r in rows][:2] == [40, 400] and all(r[-1] == "yes" for r in rows), out
 
@@ -373,7 +377,8 @@ def test_bench_batch_prints_both_backends_and_their_dbscan_times(capsys):
 def _bench_batch_args(**overrides):
     import argparse
 
-    args = dict(config=None, events=20_000, batch_ms=None, warmup=2, batches=3, seed=0, real=None, calib=None)
+    args = dict(config=None, events=20_000, batch_ms=None, warmup=2, batches=3, seed=0, real=None, calib=None,
+                repeats=1)
     return argparse.Namespace(**{**args, **overrides})
 
 
@@ -390,7 +395,7 @@ def test_bench_batch_times_the_batches_of_a_real_recording(capsys, shared_data):
     counts = [int(((events["t_us"] >= t0 + k * 20_000) & (events["t_us"] < t0 + (k + 1) * 20_000)).sum())
               for k in (2, 3, 4)]
     assert f"per batch (median): events {int(np.median(counts))}," in out, out
-    assert "3 timed batches after 2 warm-up" in out and "20 ms batches of" in out
+    assert "3 timed batches (1 x 3 after 2 warm-up each)" in out and "20 ms batches of" in out
     assert "target: total <= 1.5 ms per batch" in out
 
 

@@ -23,8 +23,10 @@ from faithpilot.bench.reference import reference_line
 from faithpilot.camera import CameraModel
 from faithpilot.config import load_config
 
-#: The whole-batch targets of the task, ms (median wall): a dense synthetic batch, a batch of a real recording.
+#: The whole-batch targets of issue 15, ms (median wall): a dense synthetic batch (and its p99), a batch of a real
+#: recording.
 TARGET_TOTAL_MS = 5.0
+TARGET_TOTAL_P99_MS = 8.0
 TARGET_REAL_MS = 1.5
 #: IMU samples handed to a batch from before its start, µs (the gyro history the flight's batcher hands over).
 IMU_HISTORY_US = 50_000
@@ -47,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batches", type=int, default=None,
                         help="timed batches (default 20; with --real every batch after the warm-up)")
     parser.add_argument("--seed", type=int, default=0, help="timestamp jitter seed (default 0)")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="the batches through a fresh pipeline this many times, the timed ones pooled (default "
+                        "5: a p99 of 100 batches)")
     parser.add_argument("--real", default=None, help="time the batches of this recording instead (any format "
                         "`faithpilot replay` reads; target <= %g ms median)" % TARGET_REAL_MS)
     parser.add_argument("--calib", default=None, help="--real: camera intrinsics, a calib.txt or fx,fy,cx,cy px "
@@ -67,21 +72,23 @@ def _slices(events, imu, t0_us: int, count: int, batch_us: int) -> list[tuple[np
     return out
 
 
-def _time_batches(slices, config, warmup: int):
-    """Every batch through a fresh pipeline; per timed batch its stage times, CPU time and sizes, and the last result."""
+def _time_batches(slices, config, warmup: int, repeats: int = 1):
+    """Every batch through a fresh pipeline, `repeats` times; per timed batch (pooled) its stage times, CPU time and
+    sizes, and the last result."""
     from faithpilot.pipeline.batch import PipelineState, run_batch
 
-    state = PipelineState.create(config.pipeline, config.camera)
     rows, sizes, cpu_s = [], [], []
-    for i, (batch, imu_batch) in enumerate(slices):
-        cpu0 = time.process_time()
-        result = run_batch(batch, imu_batch, state, config.pipeline)
-        if i >= warmup:
-            # CPU time beside wall time: on a shared machine the wall clock also counts other processes' turns.
-            cpu_s.append(time.process_time() - cpu0)
-            rows.append(result.stage_times_s)
-            sizes.append((result.events_in, result.events_kept, result.flow.size, int((result.labels >= 0).sum()),
-                          len(result.obstacles)))
+    for _ in range(repeats):
+        state = PipelineState.create(config.pipeline, config.camera)
+        for i, (batch, imu_batch) in enumerate(slices):
+            cpu0 = time.process_time()
+            result = run_batch(batch, imu_batch, state, config.pipeline)
+            if i >= warmup:
+                # CPU time beside wall time: on a shared machine the wall clock also counts other processes' turns.
+                cpu_s.append(time.process_time() - cpu0)
+                rows.append(result.stage_times_s)
+                sizes.append((result.events_in, result.events_kept, result.flow.size,
+                              int((result.labels >= 0).sum()), len(result.obstacles)))
     return rows, np.array(sizes), np.array(cpu_s), result
 
 
@@ -227,14 +234,23 @@ def run(args: argparse.Namespace) -> int:
     else:
         camera = CameraModel.from_settings(config.camera)
         slices, source = _approach_slices(args, camera)
+        # The pipeline as it runs with batches of this length (the fit's load shedding is a rate per batch_ms).
+        config = config.model_copy(update={"pipeline": config.pipeline.model_copy(
+            update={"batch_ms": round(args.batch_ms or 10.0, 3)})})
         target_ms = TARGET_TOTAL_MS
 
     # The configured DBSCAN backend, then the other one on the same events, for the figures side by side.
     backend = config.pipeline.clustering.backend
     other = "sklearn" if backend == "grid" else "grid"
-    rows, sizes, cpu_s, result = _time_batches(slices, config, args.warmup)
-    other_rows, _, other_cpu_s, _ = _time_batches(slices, _with_backend(config, other), args.warmup)
-    print(f"faithpilot bench batch: {len(rows)} timed batches after {args.warmup} warm-up, one core; {source}")
+    rows, sizes, cpu_s, result = _time_batches(slices, config, args.warmup, args.repeats)
+    other_rows, _, other_cpu_s, _ = _time_batches(slices, _with_backend(config, other), args.warmup, args.repeats)
+    # The same run without the plane fit's load shedding, the figures it is there to beat.
+    unshed = config.pipeline.flow.model_copy(update={"max_fits_per_s": 0.0})
+    unshed_rows, unshed_sizes, _, _ = _time_batches(
+        slices, config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"flow": unshed})}),
+        args.warmup, args.repeats)
+    print(f"faithpilot bench batch: {len(rows)} timed batches ({args.repeats} x {len(rows) // args.repeats} after "
+          f"{args.warmup} warm-up each), one core; {source}")
     print(f"per batch (median): events {np.median(sizes[:, 0]):.0f}, kept {np.median(sizes[:, 1]):.0f}, "
           f"flow vectors {np.median(sizes[:, 2]):.0f}, clustered {np.median(sizes[:, 3]):.0f}, "
           f"obstacles {np.median(sizes[:, 4]):.0f}")
@@ -248,13 +264,22 @@ def run(args: argparse.Namespace) -> int:
     cpu_ms, other_cpu_ms = cpu_s * 1e3, other_cpu_s * 1e3
     print(f"{'total CPU':<12} {np.median(cpu_ms):>10.3f} {np.percentile(cpu_ms, 99):>10.3f} "
           f"{np.median(other_cpu_ms):>10.3f} {np.percentile(other_cpu_ms, 99):>10.3f}")
+    unshed_ms = np.array([r["total"] for r in unshed_rows]) * 1e3
+    print(f"without the fit's load shedding (flow.max_fits_per_s = 0; configured "
+          f"{config.pipeline.flow.max_fits_per_s:g}/s at batch_ms {config.pipeline.batch_ms:g}): total "
+          f"{np.median(unshed_ms):.3f} ms median, p99 {np.percentile(unshed_ms, 99):.3f} ms, flow vectors "
+          f"{np.median(unshed_sizes[:, 2]):.0f}")
     _dbscan_comparison(result, config, camera)
     cpu_ms, kernel_ms = _lock_split(slices, config, args.warmup)
     print(f"interpreter lock ({backend}, CPU, median per batch): held {cpu_ms - kernel_ms:.2f} ms of {cpu_ms:.2f} ms "
           f"({(cpu_ms - kernel_ms) / cpu_ms:.0%}: the Python glue, numpy calls included), released "
           f"{kernel_ms:.2f} ms inside numba kernels")
     print(reference_line())
-    total_ms = float(np.median([r["total"] for r in rows]) * 1e3)
+    totals_ms = np.array([r["total"] for r in rows]) * 1e3
+    total_ms, p99_ms = float(np.median(totals_ms)), float(np.percentile(totals_ms, 99))
     verdict = "met" if total_ms <= target_ms else "NOT met"
     print(f"target: total <= {target_ms:g} ms per batch (wall, median, {backend}): {verdict} ({total_ms:.2f} ms)")
+    if not args.real:
+        verdict = "met" if p99_ms <= TARGET_TOTAL_P99_MS else "NOT met"
+        print(f"target: total <= {TARGET_TOTAL_P99_MS:g} ms per batch (wall, p99): {verdict} ({p99_ms:.2f} ms)")
     return 0

@@ -95,7 +95,8 @@ def fly(run: Run) -> list[dict]:
     for t0 in range(0, FLIGHT_US, BATCH_US):
         t1 = t0 + BATCH_US
         events = sim.advance(t1, traj.pose_at)
-        flow = normal_flow(filter_noise(events, noise, cfg.pipeline.noise), flow_state, cfg.pipeline.flow, camera)
+        flow = normal_flow(filter_noise(events, noise, cfg.pipeline.noise), flow_state, cfg.pipeline.flow, camera,
+                           BATCH_US / 1000)
         if t0 < WARM_UP_US:
             continue
         omega = camera_rates_radps(imu, t0, t1, cfg.pipeline.derotation)

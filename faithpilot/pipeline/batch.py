@@ -180,7 +180,7 @@ def run_batch(events: np.ndarray, imu: np.ndarray, state: PipelineState, setting
 
     kept = filter_noise(events, state.noise, cfg.noise)
     clock.lap("noise")
-    flow = normal_flow(kept, state.flow, cfg.flow, camera)
+    flow = normal_flow(kept, state.flow, cfg.flow, camera, cfg.batch_ms)
     clock.lap("flow")
     omega_radps = np.zeros(3)
     flow_derotated = flow

@@ -223,12 +223,15 @@ def _normal_flow_kernel(
     return count, out_of_range, out_of_order
 
 
-def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, camera: CameraModel) -> np.ndarray:
+def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, camera: CameraModel,
+                batch_ms: float | None = None) -> np.ndarray:
     """EVENT_DTYPE (time-sorted) -> FLOW_DTYPE: one vector per event whose local plane fit is accepted.
 
     x, y = the event's undistorted pixel position (camera.undistortion_table_px), u, v = normal flow px/s there.
-    Each event is fitted on its own polarity's SAE; above flow.max_fits_per_batch events only an even stride is
-    fitted (flow.fits_shed), all of them stamping the SAE (a burst's crossing time comes from fitted events only).
+    Each event is fitted on its own polarity's SAE. `batch_ms`: the events are one batch of the flight's time grid
+    (pipeline.batch_ms); above flow.max_fits_per_s times it, only an even stride is fitted (flow.fits_shed), all of
+    them stamping the SAE (a burst's crossing time comes from fitted events only). None (a caller that does not cut
+    the stream into timed batches): every event is fitted.
     Events outside the sensor are dropped (flow.out_of_range), as are events older than their pixel's stored time
     (flow.out_of_order)."""
     t_us, x, y, p = event_columns(events, "normal_flow")
@@ -246,7 +249,10 @@ def normal_flow(events: np.ndarray, state: FlowState, settings: FlowSettings, ca
     out_y = np.empty(n, dtype=np.float32)
     out_u = np.empty(n, dtype=np.float32)
     out_v = np.empty(n, dtype=np.float32)
-    fit_stride = -(-n // settings.max_fits_per_batch) if 0 < settings.max_fits_per_batch < n else 1
+    max_fits = 0
+    if batch_ms is not None and settings.max_fits_per_s:
+        max_fits = max(round(settings.max_fits_per_s * batch_ms / 1000), 1)
+    fit_stride = -(-n // max_fits) if 0 < max_fits < n else 1
     if fit_stride > 1:
         count_drop("flow", "fits_shed", n - -(-n // fit_stride))
     count, out_of_range, out_of_order = _normal_flow_kernel(

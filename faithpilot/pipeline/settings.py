@@ -47,10 +47,12 @@ class FlowSettings(Section):
     #: of them on the roll recording), so a slow edge's burst lasts hundreds of ms.
     burst_gap_us: int = Field(300_000, ge=0, le=1_000_000)
     burst_sweeps: float = Field(5.0, ge=0.0, le=100.0)
-    #: Load shedding of the plane fit, events per batch: a batch of more (after the noise filter) fits only an even
-    #: stride of about this many, every event still updating the time maps (thinning the events themselves starves
-    #: the fits of neighbours); the others are counted as flow.fits_shed. 0 = fit every event.
-    max_fits_per_batch: int = Field(0, ge=0, le=10_000_000)
+    #: Load shedding of the plane fit, fits per second of the flight's batches (pipeline.batch_ms): a batch of more
+    #: events (after the noise filter) than this rate times its length fits only an even stride of about that many,
+    #: every event still updating the time maps (thinning the events themselves starves the fits of neighbours);
+    #: the others are counted as flow.fits_shed. A rate, not a count per batch, so that the pipeline's CPU share
+    #: stays bounded whatever batch_ms is. 0 = fit every event.
+    max_fits_per_s: float = Field(300_000.0, ge=0.0, le=1e9)
     #: Smallest accepted coefficient of determination of the plane fit (1 - residual / total variance of the
     #: patch's ages), after the outlier refits; dimensionless, 0 disables. Unlike max_nmse it does not depend on
     #: how old the patch is, so a slow edge's noisy, flattened fit is refused as a fast one's is. Reference: none.
