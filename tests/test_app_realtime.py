@@ -199,3 +199,19 @@ def test_off_changes_nothing(monkeypatch):
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: pytest.fail("realtime_priority = 0 must not call it"))
     code, process, _, _ = fly_in_thread(realtime_config(priority=0), 0.2)
     assert code == EXIT_OK
+
+
+def test_the_benchmarks_realtime_argument_sets_the_key_for_the_run():
+    import argparse
+
+    from faithpilot.bench.latency import add_runner_arguments, policy_line, with_runner
+
+    parser = argparse.ArgumentParser()
+    add_runner_arguments(parser)
+    args = parser.parse_args(["--realtime", "10", "--runner", "process"])
+    config = with_runner(FaithpilotConfig(), args.runner, args.realtime)
+    assert (config.control.realtime_priority, config.pipeline.runner) == (10, "process")
+    assert "SCHED_FIFO 10" in policy_line(config) and "normal policy" in policy_line(FaithpilotConfig())
+    assert with_runner(FaithpilotConfig(), None, None).control.realtime_priority == 0  # the config's
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--realtime", "100"])
