@@ -58,6 +58,8 @@ def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, s
     return events, still_imu(0, end_us)
 
 
+#: Issue 15's target for the last event of a batch -> its RC frame at the flight controller, p99, ms.
+TARGET_EVENT_TO_FRAME_P99_MS = 15.0
 #: The drop counters of a batch the pipeline never ran: the thread runner's queue, the process runner's ring.
 DROPPED_BATCHES = ("pipeline_batches", "pipeline_ring.overwritten")
 #: --twin-priority's default: the twins' threads above the flight's loop (a real device is never late for the
@@ -163,13 +165,14 @@ def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: flo
     # frame at the decision; the next tick without); its frame: the first one after it that rolls (wire order AETR).
     decisions_us = np.array([s.decision_us for s in stats.latency])
     rolling_us = np.array([t * 1e6 for t, wire in commands if wire[0] != 1500])
-    change_us = []
+    change_us, change_from_event_us = [], []
     for t in process.core.history:
         if t.source is Mode.CRUISE and t.target is Mode.AVOID and t.t_us >= t_start_us:
-            decision_us = decisions_us[np.searchsorted(decisions_us, t.t_us, side="right") - 1]
-            k = np.searchsorted(rolling_us, decision_us)
+            sample = stats.latency[np.searchsorted(decisions_us, t.t_us, side="right") - 1]
+            k = np.searchsorted(rolling_us, sample.decision_us)
             if k < len(rolling_us):
-                change_us.append(rolling_us[k] - decision_us)
+                change_us.append(rolling_us[k] - sample.decision_us)
+                change_from_event_us.append(rolling_us[k] - sample.last_event_host_us)
     summary = (f"exit {code}, mode at end {process.core.mode.value}, "
                f"{stats.totals['events'] / total_s / 1e6:.2f} M events/s delivered, "
                f"batches dropped {dropped_batches(drops_before)}, "
@@ -179,6 +182,7 @@ def measure(config: FaithpilotConfig, events, imu, total_s: float, warmup_s: flo
         "last event -> decision (pipeline)": pipeline_us,
         "last event -> RC frame at sim iNav": latencies,
         "mode change: decision -> its frame": change_us,
+        "mode change: last event -> its frame": change_from_event_us,
         "control tick lateness": [v for t, v in stats.tick_log if t >= t_start_us],
     }}
 
@@ -207,6 +211,15 @@ def run(args) -> int:
             values = flight["rows"][row]
             cells.append("{:.2f} / {:.2f} / {:.2f}".format(*percentiles_ms(values)) if values else "no samples")
         print(f"{row:<38}" + "".join(f"{c:>30}" for c in cells))
+    now = flights["at once (now)"]["rows"]
+    for row, what in (("mode change: last event -> its frame", "the frames that carry a new decision"),
+                      ("last event -> RC frame at sim iNav", "every batch (a decision that changes nothing waits for "
+                       "the next tick's frame)")):
+        values = now[row]
+        p99 = percentiles_ms(values)[1] if values else float("nan")
+        verdict = "met" if values and p99 <= TARGET_EVENT_TO_FRAME_P99_MS else "NOT met"
+        print(f"target: last event -> RC frame p99 <= {TARGET_EVENT_TO_FRAME_P99_MS:g} ms, {what}: {verdict} "
+              f"({p99:.2f} ms over {len(values)})")
     print(f"\nbaseline: one control period is {period_us / 1000:.1f} ms (rate_hz = {config.control.rate_hz:g}), "
           f"so a decision left to the tick waits up to one period for its frame; batch_ms = "
           f"{config.pipeline.batch_ms:g}. The authors' ROS node published at 5 Hz (200 ms); iNav drops an MSP "
