@@ -13,11 +13,17 @@ from faithpilot.pipeline.flow import FlowState, normal_flow
 from faithpilot.queues import DROPS
 
 
-def test_a_fit_stride_stamps_every_event_and_fits_the_full_fits_vectors_of_its_events():
+def _dense_approach(end_us: int, seed: int):
+    """(config, camera, events): the default config and a close, fast approach's events over [0, end_us)."""
     config = FaithpilotConfig()
     camera = CameraModel.from_settings(config.camera)
-    events = approach_events(camera, ApproachScene(speed_mps=3.0, pole_depth_m=3.0, cell_px=6.0), 0, 40_000,
-                             jitter_us=20.0, seed=3)
+    events = approach_events(camera, ApproachScene(speed_mps=3.0, pole_depth_m=3.0, cell_px=6.0), 0, end_us,
+                             jitter_us=20.0, seed=seed)
+    return config, camera, events
+
+
+def test_a_fit_stride_stamps_every_event_and_fits_the_full_fits_vectors_of_its_events():
+    config, camera, events = _dense_approach(40_000, seed=3)
     n = len(events)
     stride = 3
     # No burst rule: it reads the crossing times the fits leave, which the unfitted events do not refresh.
@@ -56,10 +62,7 @@ def test_no_cap_a_cap_above_the_batch_or_no_batch_length_fits_every_event():
 
 
 def test_the_cap_is_the_rate_times_the_batch_length():
-    config = FaithpilotConfig()
-    camera = CameraModel.from_settings(config.camera)
-    events = approach_events(camera, ApproachScene(speed_mps=3.0, pole_depth_m=3.0, cell_px=6.0), 0, 20_000,
-                             jitter_us=20.0, seed=5)
+    config, camera, events = _dense_approach(20_000, seed=5)
     n = len(events)
     # ceil(n / 4) fits per 20 ms.
     settings = config.pipeline.flow.model_copy(update={"max_fits_per_s": -(-n // 4) * 1000 / 20})
