@@ -113,7 +113,7 @@ def _normal_flow_kernel(
     dys = np.empty(side * side, dtype=np.float64)
     taus = np.empty(side * side, dtype=np.float64)
     sums = np.zeros(10, dtype=np.float64)
-    # A slot's pixel offsets from the centre, looked up: an integer division per neighbour cost more than its fit.
+    # A slot's pixel offsets from the centre, looked up instead of divided out of the slot for every neighbour.
     slot_ox = np.empty(side * side, dtype=np.int64)
     slot_oy = np.empty(side * side, dtype=np.int64)
     for slot in range(side * side):
@@ -161,7 +161,7 @@ def _normal_flow_kernel(
         if m < min_points:
             continue
         # Sorted by age, each key placed at its rank (the keys are distinct, the slot is in them): free of the
-        # data-dependent branches of an insertion sort, which the CPU mispredicts (a third faster on dense batches).
+        # data-dependent branches of an insertion sort, which the CPU mispredicts; done only for a patch that is fitted.
         for j in range(m):
             key = gathered[j]
             rank = 0
