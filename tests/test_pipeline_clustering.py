@@ -369,7 +369,8 @@ def test_bench_batch_prints_both_backends_and_their_dbscan_times(capsys):
     assert "4 timed batches (2 x 2 after 3 warm-up each)" in out
     # the baseline without the fit's load shedding (300 000 fits/s: 3 000 in a 10 ms batch), and both targets
     assert "without the fit's load shedding (flow.max_fits_per_s = 0; configured 300000/s at batch_ms 10)" in out
-    assert "target: total <= 5 ms per batch (wall, median" in out and "target: total <= 8 ms per batch (wall, p99)" in out
+    assert "target: total <= 5 ms per batch (wall, median" in out
+    assert "target: total <= 8 ms per batch (wall, p99)" in out
     rows = [line.split() for line in out.splitlines() if line.split()[-1:] in (["yes"], ["NO"])]
     assert [int(r[0]) for r in rows][:2] == [40, 400] and all(r[-1] == "yes" for r in rows), out
 
