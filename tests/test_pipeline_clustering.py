@@ -400,6 +400,31 @@ def test_bench_batch_times_the_batches_of_a_real_recording(capsys, shared_data):
     assert "target: total <= 1.5 ms per batch" in out
 
 
+def test_bench_batch_runs_a_recording_at_the_batch_length_it_cuts(capsys, shared_data):
+    from faithpilot.bench import batch as bench_batch
+
+    folder = shared_data / "real" / "davis240c_roll_disk"
+    args = _bench_batch_args(real=str(folder), calib="200,200,133.7,89.1", batch_ms=10.0)
+    assert bench_batch.run(args) == 0
+    out = capsys.readouterr().out
+    # 10 ms slices, and the pipeline (its fit's load shedding a rate per batch_ms) told they are 10 ms long
+    assert "10 ms batches of" in out and "configured 300000/s at batch_ms 10)" in out, out
+
+
+def test_bench_batch_refuses_fewer_than_one_repeat():
+    import argparse
+
+    import pytest
+
+    from faithpilot.bench import batch as bench_batch
+
+    parser = argparse.ArgumentParser()
+    bench_batch.add_arguments(parser)
+    assert parser.parse_args(["--repeats", "2"]).repeats == 2
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--repeats", "0"])
+
+
 def test_bench_batch_refuses_a_recording_it_cannot_time(capsys, tmp_path):
     from faithpilot.bench import batch as bench_batch
 

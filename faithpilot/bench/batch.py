@@ -28,6 +28,8 @@ from faithpilot.config import load_config
 TARGET_TOTAL_MS = 5.0
 TARGET_TOTAL_P99_MS = 8.0
 TARGET_REAL_MS = 1.5
+#: The analytic approach's batch length unless --batch-ms, ms.
+APPROACH_BATCH_MS = 10.0
 #: IMU samples handed to a batch from before its start, µs (the gyro history the flight's batcher hands over).
 IMU_HISTORY_US = 50_000
 
@@ -40,6 +42,13 @@ def batches(events: np.ndarray, t0_us: int, t1_us: int, batch_us: int):
         yield t, events[lo:hi]
 
 
+def _at_least_one(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: at least 1")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="config file (default: built-in defaults)")
     parser.add_argument("--events", type=int, default=20_000, help="events per batch to aim for (default 20000)")
@@ -49,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batches", type=int, default=None,
                         help="timed batches (default 20; with --real every batch after the warm-up)")
     parser.add_argument("--seed", type=int, default=0, help="timestamp jitter seed (default 0)")
-    parser.add_argument("--repeats", type=int, default=5,
+    parser.add_argument("--repeats", type=_at_least_one, default=5,
                         help="the batches through a fresh pipeline this many times, the timed ones pooled (default "
                         "5: a p99 of 100 batches)")
     parser.add_argument("--real", default=None, help="time the batches of this recording instead (any format "
@@ -174,7 +183,7 @@ def _dbscan_comparison(result, config, camera) -> None:
 
 def _approach_slices(args, camera) -> tuple[list, str]:
     """Batches of the analytic approach sized to about args.events events each, and the source's description."""
-    batch_us = round((args.batch_ms or 10.0) * 1000)
+    batch_us = round((args.batch_ms or APPROACH_BATCH_MS) * 1000)
     # A faster, closer scene than the test's, so that one batch carries up to ~args.events events. Each pixel's event
     # rate is proportional to the speed (fixed depths and cell size), so one probe of the last batch sets the speed;
     # it is capped so that the camera stays short of the pole. Finer checkers would add events but starve the plane
@@ -234,10 +243,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         camera = CameraModel.from_settings(config.camera)
         slices, source = _approach_slices(args, camera)
-        # The pipeline as it runs with batches of this length (the fit's load shedding is a rate per batch_ms).
-        config = config.model_copy(update={"pipeline": config.pipeline.model_copy(
-            update={"batch_ms": round(args.batch_ms or 10.0, 3)})})
         target_ms = TARGET_TOTAL_MS
+    batch_ms = args.batch_ms or (None if args.real else APPROACH_BATCH_MS)
+    if batch_ms:
+        # The pipeline as it runs with the slices' length (the fit's load shedding is a rate per batch_ms); a
+        # recording without --batch-ms is cut at the config's own.
+        config = config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"batch_ms": batch_ms})})
 
     # The configured DBSCAN backend, then the other one on the same events, for the figures side by side.
     backend = config.pipeline.clustering.backend
