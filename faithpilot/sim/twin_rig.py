@@ -143,7 +143,7 @@ class TwinRig:
 
     def twin_threads(self) -> list[threading.Thread]:
         """The twins' own threads now running (the iNav and CRSF twins have none: they run on the loop)."""
-        return [t for t in (self.feeder, self.tfmini._thread) if t is not None and t.is_alive()]
+        return [t for t in (self.feeder, self.tfmini.thread) if t is not None and t.is_alive()]
 
     def schedule_twins(self, priority: int) -> str:
         """Benchmarks only: the twins' threads SCHED_FIFO at `priority` (0: left as they are); what they run at."""

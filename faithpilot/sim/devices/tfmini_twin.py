@@ -96,6 +96,11 @@ class TfminiTwin:
         log.info("tfmini_twin_started", path=self.path, rate_hz=self.rate_hz)
         return self.path
 
+    @property
+    def thread(self) -> threading.Thread | None:
+        """The thread writing the frames, once started (benchmarks schedule it as hardware)."""
+        return self._thread
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
