@@ -16,6 +16,7 @@ import pytest
 from structlog.testing import capture_logs
 
 from faithpilot.app import EXIT_OK, Devices, FlightProcess, enter_realtime, leave_realtime
+from faithpilot.bench.latency import with_runner
 from faithpilot.config import ConfigError, FaithpilotConfig, parse_config
 from faithpilot.control.state_machine import Mode
 from faithpilot.sdnotify import Notifier
@@ -70,10 +71,7 @@ needs_fifo = pytest.mark.skipif(not _fifo_allowed(),
 
 
 def realtime_config(priority: int = PRIORITY, runner: str = "thread") -> FaithpilotConfig:
-    config = FaithpilotConfig()
-    return config.model_copy(update={
-        "control": config.control.model_copy(update={"realtime_priority": priority}),
-        "pipeline": config.pipeline.model_copy(update={"runner": runner})})
+    return with_runner(FaithpilotConfig(), runner, priority)
 
 
 class PolicyRecordingPipeline(ScriptedPipeline):
@@ -204,7 +202,7 @@ def test_off_changes_nothing(monkeypatch):
 def test_the_benchmarks_realtime_argument_sets_the_key_for_the_run():
     import argparse
 
-    from faithpilot.bench.latency import add_runner_arguments, policy_line, with_runner
+    from faithpilot.bench.latency import add_runner_arguments, policy_line
 
     parser = argparse.ArgumentParser()
     add_runner_arguments(parser)
