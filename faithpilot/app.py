@@ -15,10 +15,11 @@ and a dead or hung worker is a stale pipeline to the failsafe. The override is r
 every way out: normal stop, SIGTERM, an exception, KeyboardInterrupt.
 
 `control.realtime_priority` above 0 puts the thread running the loop under SCHED_FIFO at that priority when the flight
-starts (`enter_realtime`), before any other thread or the worker exists, with SCHED_RESET_ON_FORK: every thread
-and process started afterwards (the pipeline thread or worker process, the camera's reader thread, asyncio.to_thread
-workers) runs SCHED_OTHER at nice 0, so busy processes cannot delay a tick and a pipeline at 100 % of a core cannot
-starve the board. Refused (no CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp filter), the flight logs `realtime_refused`
+starts (faithpilot.realtime), before any other thread or the worker exists, with SCHED_RESET_ON_FORK: every thread
+and process started afterwards (the pipeline thread or worker process, asyncio.to_thread workers) runs SCHED_OTHER
+at nice 0, so busy processes cannot delay a tick and a pipeline at 100 % of a core cannot starve the board. The
+camera's USB reader thread, which carries the IMU and decodes holding the interpreter lock, puts itself under
+SCHED_FIFO at the same priority (faithpilot.drivers.dvs240). Refused (no CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp filter), the flight logs `realtime_refused`
 and flies at the normal policy. The thread's policy is put back at exit, for callers that go on in this thread.
 
 Devices come from `build_devices(config)`; tests, benchmarks and the simulator pass their own `Devices` (twins, the
@@ -30,7 +31,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import importlib
-import os
 import signal
 import statistics
 from collections import Counter
@@ -51,6 +51,7 @@ from faithpilot.logs import configure_logging
 from faithpilot.pipeline.gyro_bias import GyroBiasEstimator
 from faithpilot.pipeline_worker import PipelineWorker, StreamPipeline, WorkerDied, make_pipeline
 from faithpilot.queues import DROPS, LatestQueue, count_drop
+from faithpilot.realtime import enter_realtime, leave_realtime
 from faithpilot.sdnotify import Notifier
 
 log = structlog.get_logger()
@@ -141,7 +142,7 @@ def build_devices(config: FaithpilotConfig, usb_backend=None) -> Devices:
         raise DeviceMissing("\n".join(problems))
     from faithpilot.drivers.tfmini import TfminiSource
 
-    camera = Dvs240Source(d.dvs, backend)
+    camera = Dvs240Source(d.dvs, backend, reader_priority=config.control.realtime_priority)
     rangefinder = TfminiSource(d.tfmini)
     if d.flight_controller.backend == "mavlink":
         from faithpilot.drivers.inav_mavlink import MavlinkLink
@@ -231,36 +232,6 @@ def _summary_us(values: list[int]) -> dict[str, float] | None:
     if not values:
         return None
     return {"p50_ms": round(statistics.median(values) / 1000, 2), "max_ms": round(max(values) / 1000, 2)}
-
-
-# ----- scheduling ---------------------------------------------------------------------------------------------------
-def enter_realtime(priority: int) -> tuple[int, os.sched_param] | None:
-    """The calling thread to SCHED_FIFO at `priority` with SCHED_RESET_ON_FORK (control.realtime_priority; see the
-    module docstring). Returns its previous policy and parameter for `leave_realtime`, or None when nothing changed:
-    0 (off), or refused (logged as realtime_refused; the flight goes on at the normal policy)."""
-    if not priority:
-        return None
-    previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-    except OSError as exc:
-        log.warning("realtime_refused", priority=priority, error=repr(exc),
-                    fix="CAP_SYS_NICE or LimitRTPRIO, and sched_setscheduler allowed (docs/service.md)")
-        return None
-    log.info("realtime_policy", policy="SCHED_FIFO", priority=priority, reset_on_fork=True)
-    return previous
-
-
-def leave_realtime(previous: tuple[int, os.sched_param] | None) -> None:
-    """The calling thread back to the policy `enter_realtime` found. SCHED_RESET_ON_FORK stays set: without
-    CAP_SYS_NICE only a privileged thread may clear it, and a normal thread's children are normal anyway."""
-    if previous is None:
-        return
-    policy, param = previous
-    try:
-        os.sched_setscheduler(0, policy | os.SCHED_RESET_ON_FORK, param)
-    except OSError as exc:
-        log.warning("realtime_not_restored", error=repr(exc))
 
 
 # ----- the process --------------------------------------------------------------------------------------------------

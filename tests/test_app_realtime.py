@@ -15,10 +15,11 @@ import threading
 import pytest
 from structlog.testing import capture_logs
 
-from faithpilot.app import EXIT_OK, Devices, FlightProcess, enter_realtime, leave_realtime
+from faithpilot.app import EXIT_OK, Devices, FlightProcess
 from faithpilot.bench.latency import with_runner
 from faithpilot.config import ConfigError, FaithpilotConfig, parse_config
 from faithpilot.control.state_machine import Mode
+from faithpilot.realtime import enter_realtime, leave_realtime
 from faithpilot.sdnotify import Notifier
 from test_app_fakes import FakeCamera, FakeFc, FakeRange, ScriptedPipeline
 

@@ -2,6 +2,8 @@
 torn transfers, unplug and reconnect."""
 
 import asyncio
+import os
+import threading
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
 from faithpilot.sim.devices.fx3_encoder import words_to_bytes
 from faithpilot.types import IMU_DTYPE, make_events
 
+from test_app_realtime import PRIORITY, needs_fifo
 from test_dvs240_codec import HAND_EVENTS, HAND_IMU, HAND_WORDS, as_tuples, imu_tuple
 
 SETTINGS = DvsSettings(read_timeout_ms=20, reconnect_interval_s=0.05)
@@ -21,9 +24,9 @@ SETTINGS = DvsSettings(read_timeout_ms=20, reconnect_interval_s=0.05)
 class Harness:
     """Runs a Dvs240Source as a task and collects what it delivers."""
 
-    def __init__(self, fake: FakeDvs240Backend, settings: DvsSettings = SETTINGS):
+    def __init__(self, fake: FakeDvs240Backend, settings: DvsSettings = SETTINGS, reader_priority: int = 0):
         self.fake = fake
-        self.source = Dvs240Source(settings, backend=fake)
+        self.source = Dvs240Source(settings, backend=fake, reader_priority=reader_priority)
         self.events: list[np.ndarray] = []
         self.imu: list[np.ndarray] = []
         self.task: asyncio.Task | None = None
@@ -205,8 +208,8 @@ def test_find_cameras_lists_identity():
 
 
 def test_from_arrays_plays_a_recording_in_real_time():
-    n = 500
-    events = make_events(np.arange(n) * 200 + 5_000_000, np.arange(n) % 240, np.arange(n) % 180, np.ones(n))
+    events = _recording()
+    n = len(events)
     fake = FakeDvs240Backend.from_arrays(events, realtime=True)
 
     async def main():
@@ -217,6 +220,57 @@ def test_from_arrays_plays_a_recording_in_real_time():
     h = asyncio.run(main())
     np.testing.assert_array_equal(h.all_events(), events)
     assert len(h.events) > 1  # released over time, not in one burst
+
+
+def _recording(n: int = 500):
+    return make_events(np.arange(n) * 200 + 5_000_000, np.arange(n) % 240, np.arange(n) % 180, np.ones(n))
+
+
+@pytest.mark.parametrize("device_clock", [False, True])
+def test_a_recording_is_encoded_by_the_device_clock_thread_once_started(device_clock):
+    events = _recording()
+    fake = FakeDvs240Backend.from_arrays(events, realtime=True)
+    encoded_in = set()
+    encode = fake.encoder.encode
+
+    def noting_encode(*args):
+        encoded_in.add(threading.current_thread().name)
+        return encode(*args)
+
+    fake.encoder.encode = noting_encode
+    if device_clock:
+        fake.start_device_clock()
+
+    async def main():
+        async with Harness(fake) as h:
+            await h.until(lambda: len(h.all_events()) == len(events))
+            return h
+
+    try:
+        h = asyncio.run(main())
+    finally:
+        fake.stop_device_clock()
+    np.testing.assert_array_equal(h.all_events(), events)
+    assert encoded_in == {"fake-dvs-clock" if device_clock else "dvs240-reader"}
+    assert fake.device_clock is None or not fake.device_clock.is_alive()
+
+
+def _reader_policy(reader_priority: int) -> tuple[int, int]:
+    """(policy without the reset-on-fork flag, priority) of the reader thread of a streaming Dvs240Source."""
+    async def main():
+        async with Harness(FakeDvs240Backend(), reader_priority=reader_priority) as h:
+            await h.until(lambda: h.fake.bulk_reads > 0)
+            reader = next(t for t in threading.enumerate() if t.name == "dvs240-reader")
+            return (os.sched_getscheduler(reader.native_id) & ~os.SCHED_RESET_ON_FORK,
+                    os.sched_getparam(reader.native_id).sched_priority)
+
+    return asyncio.run(main())
+
+
+@needs_fifo
+def test_the_reader_thread_runs_sched_fifo_at_the_reader_priority():
+    assert _reader_policy(PRIORITY) == (os.SCHED_FIFO, PRIORITY)
+    assert _reader_policy(0) == (os.SCHED_OTHER, 0)
 
 
 def test_the_loop_keeps_running_through_the_start_sequence():

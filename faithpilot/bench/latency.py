@@ -128,8 +128,9 @@ def realtime_summary(process) -> str:
 def policy_line(config: FaithpilotConfig) -> str:
     """How the flight process is scheduled, for a benchmark's header."""
     priority = config.control.realtime_priority
-    loop = (f"SCHED_FIFO {priority} with reset-on-fork (its pipeline thread or worker, USB reader thread and "
-            "to_thread workers SCHED_OTHER)" if priority else "the normal policy (SCHED_OTHER)")
+    loop = (f"SCHED_FIFO {priority} with reset-on-fork (its pipeline thread or worker and to_thread workers "
+            f"SCHED_OTHER), the USB reader thread SCHED_FIFO {priority}" if priority
+            else "the normal policy (SCHED_OTHER)")
     return (f"scheduling: the flight's loop thread (control, RC writer, serial I/O and the iNav twin) at {loop}; "
             f"nice {os.getpriority(os.PRIO_PROCESS, 0)}")
 

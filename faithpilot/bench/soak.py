@@ -10,10 +10,11 @@ control.realtime_priority for the run (the loop thread SCHED_FIFO, everything it
 
 How the simulated devices are scheduled: the iNav twin is a task on the flight's own asyncio loop, so it shares the
 loop thread's policy and its delays (an RC frame gap it sees includes its own wake-up); the camera plays its stream
-in the flight's USB reader thread (FakeDvs240Backend.from_arrays encodes there); the event feeder and the TFMini
+in a thread of the fake camera's own standing in for its FPGA (FakeDvs240Backend.start_device_clock; with
+`--encode-in-reader`, in the flight's USB reader thread instead, as before); the event feeder and the TFMini
 twin are threads of this bench process. Real devices are separate hardware that the companion computer's load cannot
-delay, so by default (`--twin-priority 20`, bench only) the feeder and TFMini threads run SCHED_FIFO 20, in both
-arms of a realtime A/B; refused (no privilege), they run normal, and the header line says so.
+delay, so by default (`--twin-priority 20`, bench only) the camera's clock, the feeder and the TFMini threads run
+SCHED_FIFO 20, in both arms of a realtime A/B; refused (no privilege), they run normal, and the header line says so.
 
 Printed: control tick lateness p99/max, the gap between RC frames at the simulated iNav (p99/max; MSP iNav drops the
 override after 200 ms without frames), failsafe trips with their causes and the link's own stale-command releases,
@@ -69,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pass-s", type=float, default=3.5, help="length of one pole approach, s (default 3.5)")
     parser.add_argument("--warmup-s", type=float, default=5.0, help="discarded start (loading, engaging), s")
     parser.add_argument("--config", default=None, help="config file; default: built-in")
+    parser.add_argument("--encode-in-reader", action="store_true",
+                        help="the fake camera encodes its stream in the flight's USB reader thread, which a real "
+                        "camera's reader does not (before session 12; for comparison)")
 
 
 def busy_processes(n: int, core: int | None) -> list[subprocess.Popen]:
@@ -80,9 +84,11 @@ def busy_processes(n: int, core: int | None) -> list[subprocess.Popen]:
     return procs
 
 
-def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: float, twin_priority: int = 0):
+def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: float, twin_priority: int = 0,
+                encode_in_reader: bool = False):
     """One flight of `seconds` on the twins (their threads SCHED_FIFO at `twin_priority`, 0 = normal) with the camera
-    looping (events, imu) every loop_us; returns (exit code, process, RC frame arrival times at the simulated iNav in
+    looping (events, imu) every loop_us, encoded by its device clock thread (or in the flight's reader thread,
+    `encode_in_reader`); returns (exit code, process, RC frame arrival times at the simulated iNav in
     s, how the twins' threads ran)."""
     from faithpilot.sim.devices.fake_dvs240 import FakeDvs240Backend
     from faithpilot.sim.twin_rig import TwinRig, fly_rig
@@ -101,6 +107,8 @@ def soak_flight(config: FaithpilotConfig, events, imu, loop_us: int, seconds: fl
 
     async def main():
         camera = FakeDvs240Backend.from_arrays(events, imu, loop_us=loop_us)
+        if not encode_in_reader:
+            camera.start_device_clock()
         rig = TwinRig(config, empty_events(), empty_imu(), camera=camera)
         drainer = asyncio.create_task(drain(rig))
         try:
@@ -179,13 +187,16 @@ def run(args) -> int:
     try:
         print(reference_line("with the load") + f"; load average {os.getloadavg()[0]:.2f}", flush=True)
         drops_before = dict(DROPS)
-        code, process, arrivals, twin_policy = soak_flight(config, events, imu, loop_us, seconds, args.twin_priority)
+        code, process, arrivals, twin_policy = soak_flight(config, events, imu, loop_us, seconds, args.twin_priority,
+                                                           args.encode_in_reader)
         load_end = os.getloadavg()
     finally:
         for proc in load:
             proc.kill()
             proc.wait()
-    print(f"flight: {realtime_summary(process)}; the iNav twin on its loop; {twin_policy}")
+    encoder = "the flight's USB reader thread" if args.encode_in_reader else "the fake camera's clock thread"
+    print(f"flight: {realtime_summary(process)}; the iNav twin on its loop; {twin_policy}; the camera's stream "
+          f"encoded in {encoder}")
     print(f"flight: exit {code}; load average at the end {load_end[0]:.2f} / {load_end[1]:.2f} / {load_end[2]:.2f} "
           "(1 / 5 / 15 min)")
     for line in report(process, arrivals, args.warmup_s, drops_before):

@@ -63,6 +63,7 @@ class ControlSettings(Section):
     #: Yaw hold: yaw stick per radian of heading error, µs/rad (ANGLE mode's yaw stick commands a yaw rate).
     yaw_kp_us_per_rad: float = Field(200.0, ge=0.0, le=5000.0)
     #: The thread running the flight process's asyncio loop (control ticks, RC writer, serial I/O) runs SCHED_FIFO at
-    #: this priority, with SCHED_RESET_ON_FORK (every thread and process it starts runs SCHED_OTHER); 0 = off.
+    #: this priority, with SCHED_RESET_ON_FORK (every thread and process it starts runs SCHED_OTHER), and so does the
+    #: camera's USB reader thread; 0 = off.
     realtime_priority: int = Field(0, ge=0, le=99)
     altitude: AltitudeSettings = AltitudeSettings()

@@ -3,7 +3,10 @@
 All USB calls run in worker threads (`asyncio.to_thread` for the sequences, one dedicated reader thread for the
 data), so the event loop never blocks on the camera. Decoding happens in the reader thread (the numba kernel
 releases the GIL); batches reach the loop through a bounded hand-off that drops the oldest batch when the loop
-falls behind. Facts: hardware_protocols.md §A1–§A3.
+falls behind. With `reader_priority` (control.realtime_priority) the reader thread puts itself under SCHED_FIFO
+(faithpilot.realtime): it carries the IMU samples and holds the interpreter lock between its USB calls, so at the
+normal policy a busy machine delays it, and the loop thread waiting on the lock with it. Facts:
+hardware_protocols.md §A1–§A3.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from faithpilot.drivers.dvs240_codec import DeviceInfo, Dvs240Decoder
 from faithpilot.drivers.errors import DeviceMissing
 from faithpilot.drivers.settings import DvsSettings
 from faithpilot.queues import count_drop
+from faithpilot.realtime import enter_realtime
 
 log = structlog.get_logger()
 
@@ -149,8 +153,9 @@ class _Camera:
         camera.decoder.feed(b"")  # load (or compile) the kernel now, not on the first transfer
         return camera
 
-    def start(self, on_batch: OnData, on_lost: Callable[[str], None]) -> None:
-        """libcaer's davisDataStart for DVS + IMU (no APS, no external input)."""
+    def start(self, on_batch: OnData, on_lost: Callable[[str], None], reader_priority: int = 0) -> None:
+        """libcaer's davisDataStart for DVS + IMU (no APS, no external input); the reader thread SCHED_FIFO at
+        `reader_priority` (0: the normal policy)."""
         pause_clear_s, pause_power_s, pause_stream_s = codec.START_PAUSES_S
         with self._lock:
             if self._closed:
@@ -159,7 +164,7 @@ class _Camera:
                 _write(self.dev, module, param, 0)
             clock.sleep_blocking(pause_clear_s)
             self.dev.clear_halt(codec.DATA_ENDPOINT)
-            self._reader = threading.Thread(target=self._read_loop, args=(on_batch, on_lost),
+            self._reader = threading.Thread(target=self._read_loop, args=(on_batch, on_lost, reader_priority),
                                             name="dvs240-reader", daemon=True)
             self._reader.start()
             self._started = True
@@ -172,7 +177,8 @@ class _Camera:
             for module, param in codec.START_SENSORS:
                 _write(self.dev, module, param, 1)
 
-    def _read_loop(self, on_batch: OnData, on_lost: Callable[[str], None]) -> None:
+    def _read_loop(self, on_batch: OnData, on_lost: Callable[[str], None], priority: int) -> None:
+        enter_realtime(priority)  # the thread ends with the stream, so its policy is never put back
         buffer = array.array("B", bytes(self.settings.read_size_bytes))
         view = memoryview(buffer)
         while not self._stop.is_set():
@@ -256,9 +262,12 @@ class _Handoff:
 class Dvs240Source:
     """The camera as an asyncio source: `await run(on_data)` streams until cancelled, reconnecting after unplugs."""
 
-    def __init__(self, settings: DvsSettings, backend=None):
+    def __init__(self, settings: DvsSettings, backend=None, reader_priority: int = 0):
+        """`reader_priority`: the reader thread's SCHED_FIFO priority, 0 for the normal policy (see the module
+        docstring)."""
         self.settings = settings
         self._backend = backend
+        self.reader_priority = reader_priority
         self.connected = False
         self.device_info: DeviceInfo | None = None
         #: why the camera is not streaming (None while connected): missing, refused, unplugged
@@ -303,7 +312,7 @@ class Dvs240Source:
 
             try:
                 self.stream += 1  # before the first data of the new stream can reach on_data
-                await asyncio.to_thread(camera.start, _Handoff(loop, on_batch).put, on_lost)
+                await asyncio.to_thread(camera.start, _Handoff(loop, on_batch).put, on_lost, self.reader_priority)
                 self.connected = True
                 self.last_error = None
                 self.device_info = camera.info

@@ -8,9 +8,11 @@ flight process on it.
 
 Where the twins run: the iNav and CRSF twins are tasks on the flight process's own asyncio loop (they share its
 thread, its scheduling policy and its delays); the event feeder and the TFMini twin are threads of this process; a
-camera played by FakeDvs240Backend.from_arrays encodes its stream in the flight's own USB reader thread. Real devices
-are separate hardware that the companion computer's load cannot delay: `fly_rig(twin_priority=P)` (benchmarks only)
-runs the feeder and TFMini threads SCHED_FIFO at P so that busy processes do not starve them either.
+camera played by FakeDvs240Backend.from_arrays encodes its stream in the flight's own USB reader thread, unless the
+caller started its device clock (`start_device_clock`), a thread of its own. Real devices are separate hardware
+that the companion computer's load cannot delay: `fly_rig(twin_priority=P)` (benchmarks only) runs the feeder, the
+TFMini twin's and the camera's device clock threads SCHED_FIFO at P so that busy processes do not starve them
+either.
 """
 
 from __future__ import annotations
@@ -143,7 +145,8 @@ class TwinRig:
 
     def twin_threads(self) -> list[threading.Thread]:
         """The twins' own threads now running (the iNav and CRSF twins have none: they run on the loop)."""
-        return [t for t in (self.feeder, self.tfmini.thread) if t is not None and t.is_alive()]
+        threads = (self.feeder, self.tfmini.thread, self.camera_backend.device_clock)
+        return [t for t in threads if t is not None and t.is_alive()]
 
     def schedule_twins(self, priority: int) -> str:
         """Benchmarks only: the twins' threads SCHED_FIFO at `priority` (0: left as they are); what they run at."""
@@ -163,6 +166,7 @@ class TwinRig:
 
     def close(self) -> None:
         self.feeder.stop()
+        self.camera_backend.stop_device_clock()
         self.tfmini.stop()
         if self.crsf is not None:
             self.crsf.close()

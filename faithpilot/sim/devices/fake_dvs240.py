@@ -6,7 +6,9 @@ words through `bulk_read` while MUX RUN and USB RUN are set. Words pushed before
 are kept (a stream encoded from t = 0 reaches a fresh decoder whole); a later restart by the host drops what is
 buffered and restarts the encoder, because the host's new decoder starts from zero. Data comes from `push(events, imu)` (thread-safe, for
 the closed-loop simulator), `push_bytes(raw)` (hand-made streams) or a recording played by `from_arrays` (once,
-or looped until the host stops streaming).
+or looped until the host stops streaming). A recording is encoded as it falls due inside the host's `bulk_read`,
+in the host's reader thread; after `start_device_clock()` a thread of the fake's own does it instead, standing in
+for the camera's FPGA, so the host's reader only collects words as from the real device (the benchmarks).
 `unplug()` / `replug()` make the device vanish and return, failing calls as libusb does (LIBUSB_ERROR_NO_DEVICE).
 Facts: hardware_protocols.md §A, §E.
 """
@@ -110,6 +112,8 @@ class FakeDvs240Backend(usb.backend.IBackend):
         self._configuration = 0
         self._started_since_plug = False
         self._playback: _Playback | None = None
+        self._device_clock: threading.Thread | None = None
+        self._device_clock_stop = threading.Event()
 
     # ------------------------------------------------------------------ simulation controls
     @classmethod
@@ -121,6 +125,32 @@ class FakeDvs240Backend(usb.backend.IBackend):
         fake = cls(**kwargs)
         fake._playback = _Playback(events, np.zeros(0, IMU_DTYPE) if imu is None else imu, realtime, loop_us)
         return fake
+
+    def start_device_clock(self, period_s: float = 0.001) -> threading.Thread:
+        """From now on a thread of the fake's own ("fake-dvs-clock") releases the playing recording every `period_s`
+        while streaming, instead of the host's `bulk_read` (see the module docstring); `stop_device_clock()` ends it."""
+        if self._playback is None or self._device_clock is not None:
+            raise RuntimeError("start_device_clock: needs a recording (from_arrays) and is started once")
+
+        def run() -> None:
+            while not clock.wait(self._device_clock_stop, period_s):
+                with self._cond:
+                    if self._present and self.streaming:
+                        self._append(self._playback.due(self.encoder))
+
+        self._device_clock = threading.Thread(target=run, name="fake-dvs-clock", daemon=True)
+        self._device_clock.start()
+        return self._device_clock
+
+    @property
+    def device_clock(self) -> threading.Thread | None:
+        """The thread `start_device_clock` started, if any."""
+        return self._device_clock
+
+    def stop_device_clock(self) -> None:
+        self._device_clock_stop.set()
+        if self._device_clock is not None:
+            self._device_clock.join(timeout=1.0)
 
     def push(self, events: np.ndarray | None = None, imu: np.ndarray | None = None) -> None:
         """Queue events/IMU samples (device-clock t_us, in time order across calls) for the host to read."""
@@ -315,18 +345,19 @@ class FakeDvs240Backend(usb.backend.IBackend):
             if self.bulk_reads == 0:
                 self._log("first_bulk_read", ep)
             self.bulk_reads += 1
+            # a recording without its own device clock is released here, polled as its clock advances
+            polling = self._playback is not None and self._device_clock is None
             while True:
                 self._check(dev_handle)
                 if self.streaming:
-                    if self._playback is not None:
+                    if polling:
                         self._append(self._playback.due(self.encoder))
                     if self._buffer:
                         break
                 remaining = None if deadline is None else deadline - clock.monotonic_s()
                 if remaining is not None and remaining <= 0:
                     raise usb.core.USBTimeoutError("Operation timed out", _LIBUSB_ERROR_TIMEOUT, errno.ETIMEDOUT)
-                # playback needs polling to release data as its clock advances
-                self._cond.wait(clock.real_s(0.001 if self._playback is not None else remaining))
+                self._cond.wait(clock.real_s(0.001 if polling else remaining))
             n = min(len(buff), len(self._buffer), self.max_transfer_bytes or len(self._buffer))
             memoryview(buff).cast("B")[:n] = self._buffer[:n]
             del self._buffer[:n]
