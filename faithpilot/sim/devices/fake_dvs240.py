@@ -373,6 +373,10 @@ class _Playback:
             raise TypeError("from_arrays takes EVENT_DTYPE events and IMU_DTYPE samples")
         self.events = np.sort(events, order="t_us")
         self.imu = np.sort(imu, order="t_us")
+        # Searched every millisecond: a structured array's field is a strided view, which searchsorted would copy
+        # whole each time (0.7 ms for a pass of a million events, 70 % of a core).
+        self._events_t_us = np.ascontiguousarray(self.events["t_us"])
+        self._imu_t_us = np.ascontiguousarray(self.imu["t_us"])
         self.realtime = realtime
         firsts = [a["t_us"][0] for a in (self.events, self.imu) if len(a)]
         self.t0_us = int(min(firsts)) if firsts else 0
@@ -396,8 +400,8 @@ class _Playback:
         data = []
         while True:
             pass_us = now_us - self.offset_us  # the device clock within this pass
-            data.append(self._release(encoder, int(np.searchsorted(self.events["t_us"], pass_us, side="right")),
-                                      int(np.searchsorted(self.imu["t_us"], pass_us, side="right"))))
+            data.append(self._release(encoder, int(np.searchsorted(self._events_t_us, pass_us, side="right")),
+                                      int(np.searchsorted(self._imu_t_us, pass_us, side="right"))))
             if self.loop_us is None or pass_us < self.t0_us + self.loop_us:
                 return b"".join(data)
             self.offset_us += self.loop_us

@@ -73,7 +73,7 @@ def imu_to_raw(imu: np.ndarray, accel_fs: int, gyro_fs: int, imu_type: int = 1) 
         (imu["temp_c"].astype(np.float64) - temp_offset_c) * temp_div,
         imu["gx_radps"] * g_lsb_per_radps, imu["gy_radps"] * g_lsb_per_radps, imu["gz_radps"] * g_lsb_per_radps,
     )
-    raw = np.stack([np.rint(np.nan_to_num(c)) for c in columns], axis=1) if len(imu) else np.zeros((0, 7))
+    raw = np.rint(np.nan_to_num(np.stack(columns, axis=1))) if len(imu) else np.zeros((0, 7))
     return np.clip(raw, -32768, 32767).astype(np.int16)
 
 
