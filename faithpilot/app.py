@@ -35,7 +35,7 @@ import signal
 import statistics
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, NamedTuple, Protocol
 
 import numpy as np
 import structlog
@@ -51,7 +51,7 @@ from faithpilot.logs import configure_logging
 from faithpilot.pipeline.gyro_bias import GyroBiasEstimator
 from faithpilot.pipeline_worker import PipelineWorker, StreamPipeline, WorkerDied, make_pipeline
 from faithpilot.queues import DROPS, LatestQueue, count_drop
-from faithpilot.realtime import enter_realtime, leave_realtime
+from faithpilot.realtime import enter_realtime, frozen_heap, leave_realtime
 from faithpilot.sdnotify import Notifier
 
 log = structlog.get_logger()
@@ -186,9 +186,9 @@ def recorded_process(config: FaithpilotConfig, devices: Devices, recorder, **kwa
 
 
 # ----- statistics ---------------------------------------------------------------------------------------------------
-@dataclass
-class LatencySample:
-    """One batch: its last event received -> its decision observed -> the first command written after that."""
+class LatencySample(NamedTuple):
+    """One batch: its last event received -> its decision observed -> the first command written after that. A tuple
+    of ints, which the garbage collector stops tracking: a benchmark keeps every one of a 30-minute flight."""
 
     last_event_host_us: int
     decision_us: int
@@ -521,16 +521,19 @@ class FlightProcess:
             else:
                 # Loaded while no device task runs yet (see the module docstring); the loop still serves the signals.
                 pipeline = self.pipeline or await loop.run_in_executor(None, make_pipeline, self.config)
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._stop_watcher(stop))
-                tg.create_task(self._control_task())
-                tg.create_task(self._pipeline_task(pipeline) if self.worker is None else self._worker_task(self.worker))
-                tg.create_task(self._status_task())
-                tg.create_task(self._device("camera", d.camera.run(self._on_camera)))
-                tg.create_task(self._device("rangefinder", d.rangefinder.run(self._on_range)))
-                tg.create_task(self._device("flight_controller", d.fc.run()))
-                if d.pilot is not None:
-                    tg.create_task(self._device("pilot_receiver", d.pilot.run()))
+            # Loaded and started: what is alive now lives for the whole flight (see frozen_heap).
+            with frozen_heap():
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._stop_watcher(stop))
+                    tg.create_task(self._control_task())
+                    tg.create_task(self._pipeline_task(pipeline) if self.worker is None
+                                   else self._worker_task(self.worker))
+                    tg.create_task(self._status_task())
+                    tg.create_task(self._device("camera", d.camera.run(self._on_camera)))
+                    tg.create_task(self._device("rangefinder", d.rangefinder.run(self._on_range)))
+                    tg.create_task(self._device("flight_controller", d.fc.run()))
+                    if d.pilot is not None:
+                        tg.create_task(self._device("pilot_receiver", d.pilot.run()))
         except* _Stop:
             code = EXIT_OK
         except* DeviceMissing as group:

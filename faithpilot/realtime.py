@@ -6,10 +6,17 @@ loop thread calls it when the flight starts (faithpilot.app), and the camera's U
 (faithpilot.drivers.dvs240): the reader carries the IMU samples and holds the interpreter lock while it decodes, so
 left at the normal policy it is the one thread busy processes can delay, and the loop waits on it. Refused (no
 CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp filter), the thread logs `realtime_refused` and runs at the normal policy.
+
+`frozen_heap` keeps the cyclic garbage collector off the objects alive when the flight starts (the modules, the
+kernels' dispatchers, scikit-learn, the config): one full collection of that heap stops every thread of the process
+for 50-120 ms on the bench machine (measured with gc.callbacks in bench soak), longer than two control periods, and
+one comes whenever the long-lived objects have grown by a quarter.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import threading
 
@@ -46,3 +53,16 @@ def leave_realtime(previous: tuple[int, os.sched_param] | None) -> None:
         os.sched_setscheduler(0, policy | os.SCHED_RESET_ON_FORK, param)
     except OSError as exc:
         log.warning("realtime_not_restored", error=repr(exc))
+
+
+@contextlib.contextmanager
+def frozen_heap():
+    """Collect once, then move every object alive into the collector's permanent generation for the duration
+    (gc.freeze), so that a full collection in flight walks only what the flight itself allocated; put back at exit
+    (gc.unfreeze), for callers that go on in this process."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

@@ -7,6 +7,7 @@ Each flight runs in a thread of its own (asyncio.run there), so the test process
 from __future__ import annotations
 
 import asyncio
+import gc
 import os
 import subprocess
 import sys
@@ -198,6 +199,20 @@ def test_off_changes_nothing(monkeypatch):
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: pytest.fail("realtime_priority = 0 must not call it"))
     code, process, _, _ = fly_in_thread(realtime_config(priority=0), 0.2)
     assert code == EXIT_OK
+
+
+def test_the_flight_keeps_the_collector_off_its_start_up_heap_and_gives_it_back_at_exit():
+    assert gc.get_freeze_count() == 0
+
+    async def during(process):
+        gc.collect()  # a full collection in flight: it must not have put the frozen objects back
+        return gc.get_freeze_count(), any(gc.is_tracked(o) and o is process.config for o in gc.get_objects(2))
+
+    code, process, (frozen, config_in_gen2), _ = fly_in_thread(realtime_config(priority=0), 0.2, during=during)
+    assert code == EXIT_OK
+    assert frozen > 10_000  # modules, numba, the config: what was alive at the start
+    assert not config_in_gen2  # the config, alive since before the flight, is out of the collector's walk
+    assert gc.get_freeze_count() == 0  # unfrozen at exit
 
 
 def test_the_benchmarks_realtime_argument_sets_the_key_for_the_run():
