@@ -39,6 +39,7 @@ import numpy as np
 import structlog
 
 from faithpilot.queues import DROPS, count_drop, shed_events
+from faithpilot.realtime import frozen_heap
 from faithpilot.types import EVENT_DTYPE, IMU_DTYPE
 
 log = structlog.get_logger()
@@ -230,8 +231,9 @@ def _worker_main(config, spec: RingSpec, doorbell: socket.socket, results: socke
     ring = BatchRing.attach(spec)
     run = StreamPipeline(pipeline or make_pipeline(config))
     try:
-        _send(results, ("ready", None, {}))
-        _serve(run, ring, doorbell, results)
+        with frozen_heap():  # its kernels loaded: a full collection of them would stall a batch for 50-120 ms
+            _send(results, ("ready", None, {}))
+            _serve(run, ring, doorbell, results)
     except (BrokenPipeError, ConnectionError):  # the flight process is gone
         pass
     ring.close()

@@ -7,10 +7,10 @@ loop thread calls it when the flight starts (faithpilot.app), and the camera's U
 left at the normal policy it is the one thread busy processes can delay, and the loop waits on it. Refused (no
 CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp filter), the thread logs `realtime_refused` and runs at the normal policy.
 
-`frozen_heap` keeps the cyclic garbage collector off the objects alive when the flight starts (the modules, the
-kernels' dispatchers, scikit-learn, the config): one full collection of that heap stops every thread of the process
-for 50-120 ms on the bench machine (measured with gc.callbacks in bench soak), longer than two control periods, and
-one comes whenever the long-lived objects have grown by a quarter.
+`frozen_heap` keeps the cyclic garbage collector off the objects alive when the flight, or the pipeline worker,
+starts (the modules, the kernels' dispatchers, scikit-learn, the config): one full collection of that heap stops
+every thread of the process for 50-120 ms on the bench machine (measured with gc.callbacks in bench soak), longer
+than two control periods, and one comes whenever the long-lived objects have grown by a quarter.
 """
 
 from __future__ import annotations

@@ -151,6 +151,34 @@ def test_the_worker_flies_decisions_and_is_stopped_at_exit():
     assert niceness == [3]  # pipeline.worker_niceness
 
 
+class FreezeNotingPipeline(ScriptedPipeline):
+    """ScriptedPipeline that writes, in the worker, how many objects the garbage collector has frozen."""
+
+    def __init__(self, path: Path):
+        super().__init__()
+        self.path = path
+
+    def __call__(self, events, imu):
+        import gc
+
+        self.path.write_text(str(gc.get_freeze_count()))
+        return super().__call__(events, imu)
+
+
+def test_the_worker_keeps_the_collector_off_its_loaded_heap(tmp_path):
+    noted = tmp_path / "freeze_count"
+    process = FlightProcess(process_config(), Devices(FakeCamera(), FakeRange(), FakeFc(),
+                                                      pipeline=FreezeNotingPipeline(noted)), notifier=Notifier({}))
+
+    async def main():
+        stop = asyncio.Event()
+        asyncio.get_running_loop().call_later(1.0, stop.set)
+        return await process.run(stop)
+
+    assert asyncio.run(main()) == EXIT_OK and process.stats.totals["batches"] > 5
+    assert int(noted.read_text()) > 10_000  # numpy, the kernels' modules: alive when the worker was ready
+
+
 @pytest.mark.parametrize("fault", [signal.SIGKILL, signal.SIGSTOP])
 def test_a_dead_or_hung_worker_is_a_stale_pipeline(fault):
     died = DROPS["pipeline_worker.died"]
