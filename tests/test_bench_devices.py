@@ -103,3 +103,21 @@ def test_faithpilot_run_ending_in_failsafe_exits_4():
     assert run.returncode == EXIT_FAILSAFE, run.stdout + run.stderr[-3000:]
     last = run.stdout.strip().splitlines()[-1]
     assert last.startswith("faithpilot run: ended in FAILSAFE") and "tfmini_stale" in last and last.endswith("exit 4")
+
+
+def test_the_latency_stream_reaches_its_rate_mostly_with_bursts_of_the_approach_s_edges():
+    from faithpilot.bench.latency import BURST_SPACING_US, dense_stream
+    from faithpilot.config import FaithpilotConfig
+
+    seconds = 1.0
+    events, imu = dense_stream(FaithpilotConfig(), 1e6, seconds)
+    assert len(events) == pytest.approx(1e6 * seconds, rel=0.01)
+    assert np.all(np.diff(events["t_us"]) >= 0) and 0 <= events["t_us"][0] and events["t_us"][-1] < seconds * 1e6
+    # A repeat: the same pixel and polarity exactly one spacing after an earlier event (uniform background almost
+    # never is); at 1 M events/s most events are repeats, not background.
+    key = (events["x"].astype(np.int64) * 180 + events["y"]) * 2 + (events["p"] > 0)
+    seen = set(zip(key.tolist(), events["t_us"].tolist()))
+    repeats = sum((k, t - BURST_SPACING_US) in seen for k, t in zip(key.tolist(), events["t_us"].tolist()))
+    assert repeats > 0.6 * len(events)
+    # It loops on the fake camera with a period of its own length (soak): no burst runs past the end.
+    FakeDvs240Backend.from_arrays(events, imu, loop_us=int(seconds * 1e6))

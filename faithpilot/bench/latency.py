@@ -27,10 +27,19 @@ from faithpilot.sim.twin_rig import TwinRig, fly_rig
 from faithpilot.types import EVENT_DTYPE
 
 # ----- the benchmark ------------------------------------------------------------------------------------------------
+#: The spacing of a burst's repeated events in dense_stream, µs.
+BURST_SPACING_US = 200
+
+
 def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, seed: int = 7,
                  pass_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """~`rate_eps` events/s: the pole approach of `bench batch` (at 2 m/s, ending 2 m from the pole) plus uniform
-    background events to reach the rate; with `pass_s`, an approach of that length again and again."""
+    """~`rate_eps` events/s: a pole approach (at 2 m/s, ending 2 m from the pole; with `pass_s`, an approach of that
+    length again and again), each of its events a burst of as many same-polarity events BURST_SPACING_US apart as
+    the rate allows, the rest uniform background events.
+
+    A real pixel fires several events as an edge passes (the plane fit's burst rule fits the first); a stream of
+    single events topped up with background to 1 M events/s would be mostly background, which at that density
+    passes the noise filter as structure and leaves no obstacle to avoid."""
     from faithpilot.analytic_scene import ApproachScene, approach_events, still_imu
     from faithpilot.camera import CameraModel
 
@@ -45,9 +54,14 @@ def dense_stream(config: FaithpilotConfig, rate_eps: float, duration_s: float, s
         piece = approach_events(camera, scene, 0, min(pass_us, end_us - t0_us), jitter_us=20.0, seed=seed + k)
         piece["t_us"] += t0_us
         passes.append(piece)
-    structured = np.concatenate(passes)
+    edges = np.concatenate(passes)
+    wanted = int(rate_eps * duration_s)
+    burst = max(wanted // max(len(edges), 1), 1)
+    structured = np.repeat(edges, burst)
+    structured["t_us"] += np.tile(np.arange(burst, dtype=np.int64) * BURST_SPACING_US, len(edges))
+    structured = structured[structured["t_us"] < end_us]  # a burst at the very end is cut with the stream
     rng = np.random.default_rng(seed)
-    n_noise = max(int(rate_eps * duration_s) - len(structured), 0)
+    n_noise = max(wanted - len(structured), 0)
     noise = np.zeros(n_noise, dtype=EVENT_DTYPE)
     noise["t_us"] = rng.integers(0, end_us, n_noise)
     noise["x"] = rng.integers(0, camera.width_px, n_noise)
