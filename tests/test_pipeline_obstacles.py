@@ -316,8 +316,8 @@ def test_detect_obstacles_gives_numpy_s_boxes_and_mean_ttcs_bit_for_bit():
         assert repr(got) == repr(want)
 
 
-def test_fit_expansion_is_three_numpy_least_squares_fits_bit_for_bit():
-    # The kernel's fits (numba's lstsq, its median) give the bits of the numpy definition in the docstring.
+def test_fit_expansion_is_three_numpy_least_squares_fits():
+    # The kernel's closed-form fits give numpy's least squares (LAPACK's SVD) to rounding.
     def reference(x, u, min_vectors):
         if x.size < max(min_vectors, 2):
             return None
@@ -337,4 +337,7 @@ def test_fit_expansion_is_three_numpy_least_squares_fits_bit_for_bit():
         x = rng.uniform(0, 240, n) if trial % 3 else np.round(rng.uniform(0, 24, n)) * 10.0
         u = (x - rng.uniform(-50, 300)) / rng.uniform(-3, 5) + rng.standard_normal(n) * rng.uniform(0, 30)
         u[rng.random(n) < 0.1] *= 20.0
-        assert repr(fit_expansion(x, u, 10)) == repr(reference(x, u, 10))
+        got, want = fit_expansion(x, u, 10), reference(x, u, 10)
+        assert (got is None) == (want is None)
+        if want is not None:
+            assert tuple(got) == pytest.approx(tuple(want), rel=1e-9, abs=1e-9, nan_ok=True)

@@ -267,9 +267,9 @@ def fit_expansion(x_px: np.ndarray, u_px_per_s: np.ndarray, min_vectors: int) ->
 
 @njit
 def _fit_expansion_kernel(x_px, u_px_per_s):
-    """fit_expansion's three least-squares fits (numba's lstsq is LAPACK's gelsd, as numpy's: the same bits, with
-    numpy's default rcond, machine epsilon times the row count): (fitted, rate 1/s, offset px/s); not fitted when
-    fewer than two vectors are kept or their x are all equal."""
+    """fit_expansion's three least-squares line fits, each in closed form about the kept vectors' means (a
+    two-parameter fit needs no SVD: LAPACK's gelsd cost 0.5 ms a call on a large cluster): (fitted, rate 1/s,
+    offset px/s); not fitted when fewer than two vectors are kept or their x are all equal."""
     n = x_px.shape[0]
     kept = np.ones(n, dtype=np.bool_)
     residual = np.empty(n)
@@ -281,21 +281,26 @@ def _fit_expansion_kernel(x_px, u_px_per_s):
             limit = 3.0 * 1.4826 * median(residual[kept]) + 1e-9
             for i in range(n):
                 kept[i] = residual[i] <= limit
-        m = np.count_nonzero(kept)
-        if m < 2:
-            return False, 0.0, 0.0
-        design = np.ones((m, 2))
-        u = np.empty(m)
-        j = 0
+        m = 0
+        sum_x = sum_u = 0.0
+        x_lo, x_hi = np.inf, -np.inf
         for i in range(n):
             if kept[i]:
-                design[j, 0] = x_px[i]
-                u[j] = u_px_per_s[i]
-                j += 1
-        if design[:, 0].max() - design[:, 0].min() == 0.0:
+                m += 1
+                sum_x += x_px[i]
+                sum_u += u_px_per_s[i]
+                x_lo, x_hi = min(x_lo, x_px[i]), max(x_hi, x_px[i])
+        if m < 2 or x_hi == x_lo:
             return False, 0.0, 0.0
-        solution = np.linalg.lstsq(design, u, np.finfo(np.float64).eps * m)[0]
-        rate_per_s, offset_px_per_s = solution[0], solution[1]
+        mean_x, mean_u = sum_x / m, sum_u / m
+        sxx = sxu = 0.0
+        for i in range(n):
+            if kept[i]:
+                dx = x_px[i] - mean_x
+                sxx += dx * dx
+                sxu += dx * (u_px_per_s[i] - mean_u)
+        rate_per_s = sxu / sxx
+        offset_px_per_s = mean_u - rate_per_s * mean_x
     return True, rate_per_s, offset_px_per_s
 
 
