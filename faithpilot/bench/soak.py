@@ -1,7 +1,7 @@
 """`faithpilot bench soak`: the flight process against its simulated devices (faithpilot.sim.twin_rig) for minutes,
 with busy processes beside it, and what the pilot and iNav would notice.
 
-The camera plays `bench latency`'s stream (a pole approach every `--pass-s` plus background events, ~`--rate`
+The camera plays `bench latency`'s stream (a pole approach every `--pass-s`, its events as bursts, ~`--rate`
 events/s) over and over, each pass later on the device clock (FakeDvs240Backend.from_arrays with loop_us), so the
 flight avoids again and again; `--load L` starts L processes that spin on a core each; `--pin-core N` pins the
 flight process (and so its pipeline, thread or worker process) and the busy processes to core N, the estimate for a
@@ -65,8 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_runner_arguments(parser)
     parser.add_argument("--rate", type=float, default=3e5,
                         help="event rate of the stream, events/s (default 3e5: three times the real DAVIS240C roll "
-                        "recording's; at 1e6 the simulated camera's encoding alone, in the flight process, falls "
-                        "behind on this shared 2-core machine: 0.14-0.22 M events/s delivered with --load 2)")
+                        "recording's; the bench's fake camera encodes it in this process, on its device clock thread)")
     parser.add_argument("--pass-s", type=float, default=3.5, help="length of one pole approach, s (default 3.5)")
     parser.add_argument("--warmup-s", type=float, default=5.0, help="discarded start (loading, engaging), s")
     parser.add_argument("--config", default=None, help="config file; default: built-in")
