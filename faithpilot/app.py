@@ -19,8 +19,9 @@ starts (faithpilot.realtime), before any other thread or the worker exists, with
 and process started afterwards (the pipeline thread or worker process, asyncio.to_thread workers) runs SCHED_OTHER
 at nice 0, so busy processes cannot delay a tick and a pipeline at 100 % of a core cannot starve the board. The
 camera's USB reader thread, which carries the IMU and decodes holding the interpreter lock, puts itself under
-SCHED_FIFO at the same priority (faithpilot.drivers.dvs240). Refused (no CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp filter), the flight logs `realtime_refused`
-and flies at the normal policy. The thread's policy is put back at exit, for callers that go on in this thread.
+SCHED_FIFO at the same priority (faithpilot.drivers.dvs240). Refused (no CAP_SYS_NICE, RLIMIT_RTPRIO, a seccomp
+filter), the flight logs `realtime_refused` and flies at the normal policy. The thread's policy is put back at
+exit, for callers that go on in this thread.
 
 Devices come from `build_devices(config)`; tests, benchmarks and the simulator pass their own `Devices` (twins, the
 fake USB backend) and may pass a clock, a pipeline function and a stop event.
