@@ -57,10 +57,10 @@ def leave_realtime(previous: tuple[int, os.sched_param] | None) -> None:
 
 @contextlib.contextmanager
 def frozen_heap():
-    """Collect once, then move every object alive into the collector's permanent generation for the duration
-    (gc.freeze), so that a full collection in flight walks only what the flight itself allocated; put back at exit
-    (gc.unfreeze), for callers that go on in this process."""
-    gc.collect()
+    """Move every object alive into the collector's permanent generation for the duration (gc.freeze), so that a full
+    collection in flight walks only what the flight itself allocated; put back at exit (gc.unfreeze), for callers
+    that go on in this process. No collection first: one costs as much as the pause avoided (0.1-1 s in a test
+    process's heap, delaying the flight's start); garbage frozen with the rest waits for the unfreeze."""
     gc.freeze()
     try:
         yield

@@ -114,12 +114,13 @@ def process_config(**pipeline) -> FaithpilotConfig:
     return config.model_copy(update={"pipeline": config.pipeline.model_copy(update={"runner": "process", **pipeline})})
 
 
-def fly(seconds, fc=None, during=None, **pipeline):
-    """The flight process with the process runner (ScriptedPipeline in the worker) on fakes; `during(process)`
-    starts once the worker is up (CRUISE). `pipeline`: pipeline settings."""
+def fly(seconds, fc=None, during=None, scripted=None, **pipeline):
+    """The flight process with the process runner (`scripted`, default a ScriptedPipeline, in the worker) on fakes;
+    `during(process)` starts once the worker is up (CRUISE). `pipeline`: pipeline settings."""
     fc = fc or FakeFc()
     process = FlightProcess(process_config(**pipeline),
-                            Devices(FakeCamera(), FakeRange(), fc, pipeline=ScriptedPipeline()), notifier=Notifier({}))
+                            Devices(FakeCamera(), FakeRange(), fc, pipeline=scripted or ScriptedPipeline()),
+                            notifier=Notifier({}))
 
     async def main():
         stop = asyncio.Event()
@@ -167,15 +168,8 @@ class FreezeNotingPipeline(ScriptedPipeline):
 
 def test_the_worker_keeps_the_collector_off_its_loaded_heap(tmp_path):
     noted = tmp_path / "freeze_count"
-    process = FlightProcess(process_config(), Devices(FakeCamera(), FakeRange(), FakeFc(),
-                                                      pipeline=FreezeNotingPipeline(noted)), notifier=Notifier({}))
-
-    async def main():
-        stop = asyncio.Event()
-        asyncio.get_running_loop().call_later(1.0, stop.set)
-        return await process.run(stop)
-
-    assert asyncio.run(main()) == EXIT_OK and process.stats.totals["batches"] > 5
+    code, process = fly(0.3, scripted=FreezeNotingPipeline(noted))
+    assert code == EXIT_OK and process.stats.totals["batches"] > 5
     assert int(noted.read_text()) > 10_000  # numpy, the kernels' modules: alive when the worker was ready
 
 
