@@ -121,3 +121,18 @@ def test_the_latency_stream_reaches_its_rate_mostly_with_bursts_of_the_approach_
     assert repeats > 0.6 * len(events)
     # It loops on the fake camera with a period of its own length (soak): no burst runs past the end.
     FakeDvs240Backend.from_arrays(events, imu, loop_us=int(seconds * 1e6))
+
+
+def test_the_soak_report_names_the_late_ticks_after_the_warm_up_latest_first():
+    from faithpilot.bench.soak import LATE_TICKS_LISTED, late_ticks
+
+    start_us = 1_000_000
+    log = [(start_us + k * 20_000, 500) for k in range(200)]
+    log[10] = (start_us + 10 * 20_000, 12_000)  # in the warm-up: not counted
+    log[150] = (start_us + 150 * 20_000, 34_500)
+    log[180] = (start_us + 180 * 20_000, 10_001)
+    text = late_ticks(log, start_us + 1_000_000, start_us, 10.0)
+    assert text == "2 ticks later than 10 ms: at 3.6 s (10.0 ms), at 3.0 s (34.5 ms)"
+    assert late_ticks(log, start_us + 1_000_000, start_us, 40.0) == "0 ticks later than 40 ms"
+    many = [(start_us + k, 20_000) for k in range(20)]
+    assert late_ticks(many, start_us, start_us, 10.0).count(" at ") == LATE_TICKS_LISTED

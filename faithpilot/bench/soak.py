@@ -136,6 +136,19 @@ def _verdict(values_us, target_ms: float) -> str:
     return "met" if np.max(values_us) / 1000 <= target_ms else "NOT met"
 
 
+#: The late ticks listed by name in the report, the latest first.
+LATE_TICKS_LISTED = 8
+
+
+def late_ticks(tick_log, start_us: int, flight_start_us: int, limit_ms: float) -> str:
+    """The ticks from `start_us` on later than `limit_ms`: how many, and the latest LATE_TICKS_LISTED as "at T s (L
+    ms)" with T since `flight_start_us`, so that a stall can be matched with what else happened then."""
+    late = [(t, v) for t, v in tick_log if t >= start_us and v > limit_ms * 1000]
+    listed = ", ".join(f"at {(t - flight_start_us) * 1e-6:.1f} s ({v / 1000:.1f} ms)"
+                       for t, v in late[::-1][:LATE_TICKS_LISTED])
+    return f"{len(late)} ticks later than {limit_ms:g} ms" + (f": {listed}" if late else "")
+
+
 def report(process, arrivals_s: np.ndarray, warmup_s: float, drops_before: dict) -> list[str]:
     stats = process.stats
     start_us = stats.start_us + warmup_s * 1e6
@@ -150,7 +163,8 @@ def report(process, arrivals_s: np.ndarray, warmup_s: float, drops_before: dict)
     latency = [s.decision_us - s.last_event_host_us for s in stats.latency if s.last_event_host_us >= start_us]
     lines = [
         f"control tick lateness: {_fmt(lateness)} (target max <= {TARGET_TICK_LATENESS_MS:g} ms: "
-        f"{_verdict(lateness, TARGET_TICK_LATENESS_MS)}); ticks skipped {stats.totals['ticks_skipped']}",
+        f"{_verdict(lateness, TARGET_TICK_LATENESS_MS)}); ticks skipped {stats.totals['ticks_skipped']}; "
+        + late_ticks(stats.tick_log, start_us, stats.start_us, TARGET_TICK_LATENESS_MS),
         f"RC frame gap at the simulated iNav: {_fmt(gaps)} over {len(gaps)} gaps (target max <= "
         f"{TARGET_RC_GAP_MS:g} ms: {_verdict(gaps, TARGET_RC_GAP_MS)})",
         f"failsafe trips: {len(trips)} ({causes}); the link's stale-command releases: {stale_releases} "
