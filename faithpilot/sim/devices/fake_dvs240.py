@@ -136,7 +136,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
             while not clock.wait(self._device_clock_stop, period_s):
                 with self._cond:
                     if self._present and self.streaming:
-                        self._append(self._playback.due(self.encoder))
+                        self._release_due()
 
         self._device_clock = threading.Thread(target=run, name="fake-dvs-clock", daemon=True)
         self._device_clock.start()
@@ -200,6 +200,10 @@ class FakeDvs240Backend(usb.backend.IBackend):
             data = data[: max(room, 0)]
         self._buffer += data
         self._cond.notify_all()
+
+    def _release_due(self) -> None:
+        """The recording's words whose time has come, into the buffer (the caller holds the condition)."""
+        self._append(self._playback.due(self.encoder))
 
     def _check(self, handle) -> None:
         if not self._present or handle.generation != self._generation:
@@ -351,7 +355,7 @@ class FakeDvs240Backend(usb.backend.IBackend):
                 self._check(dev_handle)
                 if self.streaming:
                     if polling:
-                        self._append(self._playback.due(self.encoder))
+                        self._release_due()
                     if self._buffer:
                         break
                 remaining = None if deadline is None else deadline - clock.monotonic_s()
